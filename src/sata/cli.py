@@ -1,0 +1,223 @@
+"""The ``sata`` command line. Each subcommand is an entry of ``COMMANDS``; heavy imports happen inside
+the handlers so that ``sata --help`` answers at once."""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from collections.abc import Callable
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class Command:
+    help: str
+    add_arguments: Callable[[argparse.ArgumentParser], None]
+    run: Callable[[argparse.Namespace], int]
+
+
+# ------------------------------------------------------------------------------------------------
+# sata hand
+
+
+def _hand_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--side",
+        choices=("right", "left", "bimanual"),
+        default="right",
+        help="which packaged URDF to load (default: right)",
+    )
+    p.add_argument(
+        "--pose",
+        choices=("zero", "pinch", "random"),
+        default="pinch",
+        help="hand joint configuration: all zero, the thumb-index pinch, or uniform within limits",
+    )
+    p.add_argument("--seed", type=int, default=0, help="seed of --pose random and of the arm configuration")
+    p.add_argument("--urdf", help="your own URDF instead of the packaged hand (then give --base-link and --sensors)")
+    p.add_argument("--base-link", help="hand frame link of --urdf")
+    p.add_argument("--sensors", nargs="+", help="tactile sensor links of --urdf")
+    p.add_argument("--joints", nargs="+", help="joint order of --urdf (default: its movable joints in file order)")
+
+
+def _run_hand(args: argparse.Namespace) -> int:
+    import numpy as np
+    import torch
+
+    from sata.kinematics import SensorKinematics, pose_features, read_urdf_tree
+    from sata.robot import (
+        ARM_JOINTS,
+        HAND_BASE_LINK,
+        PINCH_POSE,
+        ROBOT_JOINTS,
+        SENSOR_LINKS,
+        bimanual_urdf_path,
+        hand_urdf_path,
+        prefixed,
+    )
+    from sata.robot.mujoco_reference import load_mujoco_model, mujoco_sensor_poses, rotation_error_rad
+
+    rng = np.random.default_rng(args.seed)
+    if args.urdf:
+        if not args.base_link or not args.sensors:
+            print("error: --urdf needs --base-link and --sensors", file=sys.stderr)
+            return 2
+        path, base, sensors = args.urdf, args.base_link, list(args.sensors)
+        joints = list(args.joints or read_urdf_tree(path).movable_joints)
+        prefixes = [""]
+    else:
+        prefixes = ["left_", "right_"] if args.side == "bimanual" else [""]
+        path = bimanual_urdf_path() if args.side == "bimanual" else hand_urdf_path(args.side)
+        joints = [j for p in prefixes for j in prefixed(ROBOT_JOINTS, p)]
+        sensors = [s for p in prefixes for s in prefixed(SENSOR_LINKS, p)]
+        base = [p + HAND_BASE_LINK for p in prefixes for _ in SENSOR_LINKS]
+    kin = SensorKinematics.from_urdf(path, joints, base, sensors, dtype=torch.float64)
+    lo, hi = (t.numpy() for t in kin.joint_limits())
+    lo, hi = np.maximum(lo, -math.pi), np.minimum(hi, math.pi)  # continuous joints: one turn
+    q = np.zeros(len(joints))
+    if args.pose == "random" or args.urdf:
+        q = rng.uniform(lo, hi)
+    elif args.pose == "pinch":
+        for p in prefixes:
+            for name, value in PINCH_POSE.items():
+                q[joints.index(p + name)] = value
+    if not args.urdf:  # a random arm configuration, so that hand and world frames differ
+        for p in prefixes:
+            for name in ARM_JOINTS:
+                i = joints.index(p + name)
+                q[i] = rng.uniform(0.3 * lo[i], 0.3 * hi[i])
+    poses = kin(torch.from_numpy(q)[None])
+    T_base = poses.T_base_sensor[0]
+    feats = pose_features(T_base).numpy()  # (S, 6)
+    world = poses.T_world_sensor[0].numpy()
+
+    print(f"URDF: {path}")
+    print(f"joints ({len(joints)}): pose {args.pose!r}" + ("" if args.urdf else ", arm at a random configuration"))
+    print(
+        f"\n{'sensor':<22} {'position in hand frame (mm)':>30} {'rotation vector (deg)':>27} "
+        f"{'position in world (mm)':>27}"
+    )
+    for s, name in enumerate(sensors):
+        p_mm = feats[s, :3] * 1e3
+        r_deg = np.degrees(feats[s, 3:])
+        w_mm = world[s, :3, 3] * 1e3
+        print(
+            f"{name:<22} {p_mm[0]:>9.2f} {p_mm[1]:>9.2f} {p_mm[2]:>9.2f}  {r_deg[0]:>8.2f} {r_deg[1]:>8.2f} "
+            f"{r_deg[2]:>8.2f}  {w_mm[0]:>8.1f} {w_mm[1]:>8.1f} {w_mm[2]:>8.1f}"
+        )
+
+    # The independent check: MuJoCo's body poses of the same URDF.
+    model = load_mujoco_model(path)
+    bases = list(kin.base_links)
+    mj_base, mj_world = mujoco_sensor_poses(model, joints, q[None], bases, sensors)
+    ours = T_base.numpy()
+    dp = max(
+        np.abs(ours[..., :3, 3] - mj_base[0, :, :3, 3]).max(), np.abs(world[..., :3, 3] - mj_world[0, :, :3, 3]).max()
+    )
+    dth = rotation_error_rad(ours[:, :3, :3], mj_base[0, :, :3, :3]).max()
+    print(f"\nagreement with MuJoCo's body poses: max position error {dp:.2e} m, max rotation error {dth:.2e} rad")
+
+    if args.pose == "pinch" and not args.urdf:
+        for p in prefixes:
+            t, i = sensors.index(p + "thumb_tactile"), sensors.index(p + "index_tactile")
+            gap_mm = np.linalg.norm(ours[t, :3, 3] - ours[i, :3, 3]) * 1e3
+            angle = np.degrees(np.arccos(np.clip(-ours[t, :3, 2] @ ours[i, :3, 2], -1, 1)))
+            print(
+                f"{p or ''}pinch: thumb and index pad centres {gap_mm:.2f} mm apart, "
+                f"normals {angle:.1f} deg from opposite"
+            )
+    return 0
+
+
+# ------------------------------------------------------------------------------------------------
+# sata bench
+
+
+def _bench_arguments(p: argparse.ArgumentParser) -> None:
+    sub = p.add_subparsers(dest="bench", required=True, metavar="BENCHMARK")
+    k = sub.add_parser("kinematics", help="FK + pose features + Fourier encoding, S=10, one CPU thread")
+    k.add_argument("--json", help="write the results here (atomically)")
+    k.add_argument("--batches", type=int, nargs="+", default=[1, 64, 1024])
+    k.add_argument("--backends", nargs="+", default=None, help="default: all (paths, pytorch_kinematics)")
+    k.add_argument("--threads", type=int, default=1)
+    k.add_argument("--rotation", choices=("rotvec", "rot6d"), default="rotvec")
+    k.add_argument("--budget-s", type=float, default=2.0, help="timing budget per row (seconds)")
+    k.add_argument("--frames", nargs="+", choices=("hand", "world"), default=["hand", "world"])
+
+
+def _run_bench(args: argparse.Namespace) -> int:
+    if args.bench == "kinematics":
+        from sata.bench import kinematics
+        from sata.kinematics.sensor_kinematics import BACKENDS
+
+        result = kinematics.run(
+            args.batches, args.backends or BACKENDS, args.threads, args.rotation, args.budget_s, args.frames
+        )
+        print(kinematics.format_table(result))
+        if args.json:
+            from sata.utils.io import atomic_write_json
+
+            print(f"wrote {atomic_write_json(args.json, result)}")
+        return 0
+    raise AssertionError(args.bench)
+
+
+# ------------------------------------------------------------------------------------------------
+# sata urdf
+
+
+def _urdf_arguments(p: argparse.ArgumentParser) -> None:
+    sub = p.add_subparsers(dest="action", required=True, metavar="ACTION")
+    sub.add_parser("write-assets", help="regenerate the packaged URDF files from sata.robot.description")
+    sub.add_parser("check", help="fail if the packaged URDF files differ from the generator's output")
+    pr = sub.add_parser("print", help="print a URDF to standard output")
+    pr.add_argument("--side", choices=("right", "left", "bimanual"), default="right")
+
+
+def _run_urdf(args: argparse.Namespace) -> int:
+    from sata.robot import assets_io
+
+    if args.action == "write-assets":
+        for path in assets_io.write_assets():
+            print(f"wrote {path}")
+        return 0
+    if args.action == "check":
+        stale = assets_io.stale_assets()
+        for path in stale:
+            print(f"out of date: {path} (run `sata urdf write-assets`)", file=sys.stderr)
+        return 1 if stale else 0
+    print(
+        assets_io.generated_assets()[f"sata_{'bimanual' if args.side == 'bimanual' else 'hand_' + args.side}.urdf"],
+        end="",
+    )
+    return 0
+
+
+COMMANDS: dict[str, Command] = {
+    "hand": Command(
+        "load the hand and print every tactile sensor's pose, checked against MuJoCo", _hand_arguments, _run_hand
+    ),
+    "bench": Command("benchmarks that print a table and write JSON", _bench_arguments, _run_bench),
+    "urdf": Command("write, check or print the packaged hand URDF files", _urdf_arguments, _run_urdf),
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="sata",
+        description="SaTA: spatially-anchored tactile awareness for dexterous manipulation.",
+    )
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for name, cmd in COMMANDS.items():
+        cmd.add_arguments(sub.add_parser(name, help=cmd.help, description=cmd.help))
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    return COMMANDS[args.command].run(args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,73 @@
+"""Names and paths of the SaTA hand (after mujoco_playground's ``<robot>_constants.py``)."""
+
+from __future__ import annotations
+
+from importlib import resources
+from pathlib import Path
+
+from sata.robot.description import HandSpec
+
+ASSETS = "sata.robot.assets"
+
+FINGERS: tuple[str, ...] = tuple(f.name for f in HandSpec().fingers)
+"""Finger names, thumb first: ('thumb', 'index', 'middle', 'ring', 'little')."""
+
+HAND_BASE_LINK = "palm"
+"""The hand (wrist) frame that SaTA anchors tactile poses to."""
+
+SENSOR_LINKS: tuple[str, ...] = tuple(f"{f}_tactile" for f in FINGERS)
+"""One fixed sensor link per fingertip; its frame is the tactile image frame."""
+
+ARM_JOINTS: tuple[str, ...] = ("arm_x", "arm_y", "arm_z", "arm_yaw", "arm_pitch", "arm_roll")
+"""The 6-DoF arm stand-in: three prismatic (m), then yaw, pitch, roll (rad)."""
+
+
+def _hand_joints() -> tuple[str, ...]:
+    names = []
+    for f in HandSpec().fingers:
+        if f.name == "little":
+            names.append("little_cmc")
+        names.extend(f"{f.name}_{suffix}" for suffix, *_ in f.joints)
+    return tuple(names)
+
+
+HAND_JOINTS: tuple[str, ...] = _hand_joints()
+"""The 22 hand joints, finger by finger from the palm outward (the order of ``observation.state``)."""
+
+ROBOT_JOINTS: tuple[str, ...] = ARM_JOINTS + HAND_JOINTS
+"""All 28 joints of one arm + hand, arm first."""
+
+
+def prefixed(names: tuple[str, ...] | list[str], prefix: str) -> tuple[str, ...]:
+    """Names of the bimanual URDF, e.g. ``prefixed(SENSOR_LINKS, 'left_')``."""
+    return tuple(prefix + n for n in names)
+
+
+def _asset(name: str) -> Path:
+    return Path(str(resources.files(ASSETS).joinpath(name)))
+
+
+def hand_urdf_path(side: str = "right") -> Path:
+    """Path of the packaged single-arm URDF for ``side`` in {'right', 'left'}."""
+    if side not in ("right", "left"):
+        raise ValueError(f"unknown hand side {side!r}; known: 'right', 'left'")
+    return _asset(f"sata_hand_{side}.urdf")
+
+
+def bimanual_urdf_path() -> Path:
+    """Path of the packaged two-arm URDF (prefixes ``left_`` and ``right_``, root link ``world``)."""
+    return _asset("sata_bimanual.urdf")
+
+
+# A thumb-index precision pinch of the right (or left) hand: the two pads face each other, about
+# 0.4 mm apart with normals 6 deg from opposite (found by optimising the pads' relative pose through
+# SensorKinematics; ``sata hand --pose pinch`` prints the figures). The other fingers rest half curled.
+# A starting point for grasps in the simulator, in rad.
+PINCH_POSE: dict[str, float] = {
+    "thumb_cmc_abd": 0.455, "thumb_cmc_flex": 0.075, "thumb_cmc_rot": -0.059, "thumb_mcp": -0.044,
+    "thumb_ip": -0.021, "index_mcp_abd": 0.064, "index_mcp_flex": 0.464, "index_pip": 1.423,
+    "index_dip": 1.162, "middle_mcp_abd": 0.007, "middle_mcp_flex": 0.633, "middle_pip": 0.822,
+    "middle_dip": 0.806, "ring_mcp_abd": -0.049, "ring_mcp_flex": 0.467, "ring_pip": 0.825,
+    "ring_dip": 0.679, "little_cmc": 0.173, "little_mcp_abd": 0.044, "little_mcp_flex": 0.669,
+    "little_pip": 0.909, "little_dip": 0.713,
+}  # fmt: skip

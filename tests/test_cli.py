@@ -1,0 +1,59 @@
+"""The command line: help, the main job (`sata hand`), the benchmark's JSON, the URDF check."""
+
+from __future__ import annotations
+
+import json
+import re
+import subprocess
+import sys
+
+from sata.cli import main
+
+
+def run_cli(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "sata.cli", *args], capture_output=True, text=True, check=False)
+
+
+def test_help_lists_the_subcommands():
+    result = run_cli("--help")
+    assert result.returncode == 0
+    for name in ("hand", "bench", "urdf"):
+        assert re.search(rf"^\s+{name}\s", result.stdout, re.M), result.stdout
+
+
+def test_hand_prints_poses_that_agree_with_mujoco(capsys):
+    assert main(["hand", "--side", "bimanual", "--pose", "pinch"]) == 0
+    out = capsys.readouterr().out
+    assert "left_thumb_tactile" in out and "right_little_tactile" in out
+    m = re.search(r"max position error (\S+) m, max rotation error (\S+) rad", out)
+    assert m and float(m.group(1)) < 1e-9 and float(m.group(2)) < 1e-9
+    gaps = [float(g) for g in re.findall(r"pads? centres (\S+) mm apart", out)]
+    assert len(gaps) == 2 and all(g < 1.0 for g in gaps)
+
+
+def test_hand_with_a_user_urdf(capsys, tmp_path):
+    from test_kinematics_mujoco import OTHER_SENSORS, write_other_urdf
+
+    urdf = write_other_urdf(tmp_path)
+    assert main(["hand", "--urdf", urdf, "--base-link", "hand", "--sensors", *OTHER_SENSORS]) == 0
+    out = capsys.readouterr().out
+    m = re.search(r"max position error (\S+) m", out)
+    assert m and float(m.group(1)) < 1e-9
+
+
+def test_bench_kinematics_writes_json(tmp_path, capsys):
+    path = tmp_path / "bench.json"
+    assert main(["bench", "kinematics", "--batches", "1", "4", "--budget-s", "0.05", "--json", str(path)]) == 0
+    result = json.loads(path.read_text())
+    rows = result["rows"]
+    assert {(r["backend"], r["frame"], r["batch"]) for r in rows} == {
+        (b, f, n) for b in ("paths", "pytorch_kinematics") for f in ("hand", "world") for n in (1, 4)
+    }
+    for r in rows:
+        assert r["sensors"] == 10 and r["ms_median"] > 0 and r["ms_p10"] <= r["ms_median"] <= r["ms_p90"]
+    assert result["environment"]["torch_threads"] == 1
+    assert "ms_median" in capsys.readouterr().out
+
+
+def test_urdf_check_passes_on_the_packaged_files():
+    assert main(["urdf", "check"]) == 0
