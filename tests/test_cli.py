@@ -57,3 +57,16 @@ def test_bench_kinematics_writes_json(tmp_path, capsys):
 
 def test_urdf_check_passes_on_the_packaged_files():
     assert main(["urdf", "check"]) == 0
+
+
+def test_bench_policy_writes_a_row_per_method(tmp_path, capsys):
+    path = tmp_path / "policy.json"
+    args = ["bench", "policy", "--methods", "tactile_flat", "sata", "--batch-size", "2", "--repeats", "1"]
+    assert main([*args, "--json", str(path)]) == 0
+    result = json.loads(path.read_text())
+    methods = [r["method"] for r in result["rows"]]
+    assert methods == ["tactile_flat", "sata", "vision_only[resnet18]", "lerobot_act[resnet18]"]
+    for r in result["rows"]:
+        assert set(r) == {"method", "params", "train_step_ms", "infer_ms"} and r["params"] > 0
+    assert result["rows"][1]["params"] > result["rows"][0]["params"]  # FiLM and the Fourier encoder
+    assert "sata_over_tactile_flat_train" in result["ratios"]

@@ -3,8 +3,11 @@
 LeRobot imports every installed distribution whose name starts with ``lerobot_policy_``, by that
 name, before it parses ``--policy.type`` (``lerobot.utils.import_utils.register_third_party_plugins``).
 SaTA's distribution is called ``lerobot_policy_sata`` for that reason, and this module is what LeRobot
-imports: it pulls in the ``sata`` package, whose policy configs register themselves with LeRobot when
-the policy package is present.
+imports: importing ``sata.policies.sata`` registers ``SataConfig`` as ``--policy.type=sata``; LeRobot then
+finds ``SataPolicy`` in ``modeling_sata`` and ``make_sata_pre_post_processors`` in ``processor_sata`` by its
+naming convention.
 """
 
-import sata  # noqa: F401
+from sata.policies.sata import SataConfig, SataPolicy, make_sata_pre_post_processors
+
+__all__ = ["SataConfig", "SataPolicy", "make_sata_pre_post_processors"]

@@ -145,6 +145,15 @@ def _bench_arguments(p: argparse.ArgumentParser) -> None:
     k.add_argument("--budget-s", type=float, default=2.0, help="timing budget per row (seconds)")
     k.add_argument("--frames", nargs="+", choices=("hand", "world"), default=["hand", "world"])
 
+    pol = sub.add_parser("policy", help="params, training step and inference time of every method, and of LeRobot ACT")
+    pol.add_argument("--preset", choices=("cpu", "paper"), default="cpu", help="size preset (and its inputs)")
+    pol.add_argument("--json", help="write the results here (atomically)")
+    pol.add_argument("--methods", nargs="+", default=None, help="default: all seven")
+    pol.add_argument("--batch-size", type=int, default=64)
+    pol.add_argument("--device", default="cpu")
+    pol.add_argument("--repeats", type=int, default=5, help="timed training steps per method")
+    pol.add_argument("--no-act", action="store_true", help="skip the comparison with stock LeRobot ACT")
+
 
 def _run_bench(args: argparse.Namespace) -> int:
     if args.bench == "kinematics":
@@ -155,6 +164,18 @@ def _run_bench(args: argparse.Namespace) -> int:
             args.batches, args.backends or BACKENDS, args.threads, args.rotation, args.budget_s, args.frames
         )
         print(kinematics.format_table(result))
+        if args.json:
+            from sata.utils.io import atomic_write_json
+
+            print(f"wrote {atomic_write_json(args.json, result)}")
+        return 0
+    if args.bench == "policy":
+        from sata.bench import policy
+        from sata.policies.sata import METHODS
+
+        result = policy.run(args.preset, args.methods or list(METHODS), args.batch_size, args.device, args.repeats,
+                            not args.no_act)  # fmt: skip
+        print(policy.format_table(result))
         if args.json:
             from sata.utils.io import atomic_write_json
 

@@ -24,7 +24,7 @@ def time_ms(
         fn()
         samples.append((time.perf_counter() - t0) * 1e3)
     samples.sort()
-    q = statistics.quantiles(samples, n=10)
+    q = statistics.quantiles(samples, n=10) if len(samples) > 1 else [samples[0]] * 9
     return {"ms_median": statistics.median(samples), "ms_p10": q[0], "ms_p90": q[-1], "repeats": len(samples)}
 
 

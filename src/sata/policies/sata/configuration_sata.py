@@ -1,0 +1,229 @@
+"""Configuration of the SaTA policy family: one model, every method of the paper a preset of it.
+
+Paper: "Policy Architecture and Training", "Baseline Methods" and the ablation table. Registered with LeRobot
+as ``--policy.type=sata``; ``--policy.method`` picks the method and ``--policy.size`` the size preset.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, fields
+
+from lerobot.configs import NormalizationMode, PreTrainedConfig
+from lerobot.configs.types import FeatureType
+from lerobot.optim import AdamConfig
+
+# method -> the fields it sets. Every method shares the transformer; only the input representation differs.
+METHODS: dict[str, dict[str, object]] = {
+    # Cameras and joint states only.
+    "vision_only": {"tactile_mode": "none", "pose_usage": "none"},
+    # One token per tactile sensor, no pose.
+    "tactile_flat": {"tactile_mode": "tokens", "pose_usage": "none"},
+    # Tactile tokens as in tactile_flat; all sensor poses appended to the state token.
+    "tactile_global": {"tactile_mode": "tokens", "pose_usage": "state", "anchor_frame": "hand",
+                       "pose_encoding": "raw"},
+    # SaTA: each token's features modulated (FiLM) by the Fourier encoding of its pose in the hand frame.
+    "sata": {"tactile_mode": "tokens", "pose_usage": "token", "anchor_frame": "hand", "pose_encoding": "fourier",
+             "fusion": "film"},
+    # Ablations of the paper's Table II.
+    "sata_concat": {"tactile_mode": "tokens", "pose_usage": "token", "anchor_frame": "hand",
+                    "pose_encoding": "fourier", "fusion": "concat"},
+    "sata_raw_pose": {"tactile_mode": "tokens", "pose_usage": "token", "anchor_frame": "hand",
+                      "pose_encoding": "raw", "fusion": "film"},
+    "sata_world": {"tactile_mode": "tokens", "pose_usage": "token", "anchor_frame": "world",
+                   "pose_encoding": "fourier", "fusion": "film"},
+}  # fmt: skip
+
+# size -> the fields it sets.
+SIZES: dict[str, dict[str, object]] = {
+    # The paper's scale (a GPU): ResNet18 for cameras and tactile images, ACT's original widths, chunks of 100.
+    "paper": {"backbone": "resnet18", "tactile_backbone": "resnet18", "dim_model": 512, "n_heads": 8,
+              "dim_feedforward": 3200, "n_encoder_layers": 4, "n_decoder_layers": 4, "n_vae_encoder_layers": 4,
+              "chunk_size": 100, "n_action_steps": 100, "cnn_width": 64},
+    # Small enough to train on two CPU cores: a narrow CNN, width 64, 2 encoder and 2 decoder layers.
+    "cpu": {"backbone": "cnn", "tactile_backbone": "cnn", "dim_model": 64, "n_heads": 4, "dim_feedforward": 256,
+            "n_encoder_layers": 2, "n_decoder_layers": 2, "n_vae_encoder_layers": 2, "chunk_size": 20,
+            "n_action_steps": 10, "cnn_width": 32},
+}  # fmt: skip
+
+TACTILE_MODES = ("none", "tokens")
+POSE_USAGES = ("none", "state", "token")
+POSE_ENCODINGS = ("fourier", "raw")
+FUSIONS = ("film", "concat")
+ANCHOR_FRAMES = ("hand", "world")
+BACKBONES = ("cnn", "resnet18", "resnet34")
+
+
+def _choose(name: str, value: object, known: tuple) -> None:
+    if value not in known:
+        raise ValueError(f"unknown {name} {value!r}; known: {', '.join(map(str, known))}")
+
+
+@PreTrainedConfig.register_subclass("sata")
+@dataclass
+class SataConfig(PreTrainedConfig):
+    """ACT with spatially-anchored tactile tokens (and its baselines, as presets).
+
+    Fields left as None are filled from ``method`` and ``size`` in ``__post_init__``; any field given
+    explicitly wins over the preset. Inputs: ``observation.state`` (joint positions, rad/m, in ``joint_names``
+    order), camera images ``observation.images.*`` and tactile images (image features whose key starts with
+    ``tactile_key_prefix``, or those named in ``tactile_links``). Output: ``action``, target joint positions.
+    """
+
+    # ---- method and size presets
+    method: str = "sata"  # one of METHODS
+    size: str = "cpu"  # one of SIZES
+
+    # ---- the hand (poses are computed inside the policy from observation.state)
+    # A URDF path, or "sata:right" / "sata:left" / "sata:bimanual" for the packaged hand.
+    urdf: str = "sata:right"
+    # The order of observation.state; empty: the packaged hand's (sata.robot.ROBOT_JOINTS, prefixed if bimanual).
+    joint_names: list[str] = field(default_factory=list)
+    # The hand frame. On a bimanual robot, a sensor link "left_x" is anchored to "left_<hand_base_link>".
+    hand_base_link: str = "palm"
+    # Tactile image key -> URDF sensor link. Empty: every image key "<prefix><name>" maps to link "<name>_tactile".
+    tactile_links: dict[str, str] = field(default_factory=dict)
+    tactile_key_prefix: str = "observation.images.tactile_"
+
+    # ---- the representation (None: from the method preset)
+    tactile_mode: str | None = None  # "none" | "tokens"
+    pose_usage: str | None = None  # "none" | "state" (appended to the state token) | "token" (per tactile token)
+    pose_encoding: str | None = None  # "fourier" | "raw" (the scaled pose, no bands)
+    fusion: str | None = None  # "film" | "concat" (pose features concatenated to the tactile features)
+    anchor_frame: str | None = None  # "hand" (T_base_sensor) | "world" (T_world_sensor)
+    # Rotation representation of the pose: "rot6d" is continuous; "rotvec" is the paper's 3D rotation but sits on
+    # its discontinuity for our fingertips (see docs/kinematics.md).
+    pose_rotation: str = "rot6d"
+    fourier_bands: int = 10
+    fourier_length_scale_m: float = 0.1
+    film_hidden_dim: int = 128
+
+    # ---- architecture (None: from the size preset)
+    backbone: str | None = None  # camera backbone: "cnn" | "resnet18" | "resnet34"
+    tactile_backbone: str | None = None  # shared tactile backbone
+    pretrained_backbone_weights: str | None = None  # torchvision weights name; None (cannot download here)
+    cnn_width: int | None = None  # channels of the narrow CNN's last layer
+    dim_model: int | None = None
+    n_heads: int | None = None
+    dim_feedforward: int | None = None
+    feedforward_activation: str = "relu"
+    pre_norm: bool = False
+    n_encoder_layers: int | None = None
+    # Every decoder layer's output feeds the next (the original ACT used only the first layer's output: a known
+    # indexing bug, which LeRobot reproduces with n_decoder_layers=1).
+    n_decoder_layers: int | None = None
+    use_vae: bool = True
+    latent_dim: int = 32
+    n_vae_encoder_layers: int | None = None
+    dropout: float = 0.1
+    kl_weight: float = 10.0
+
+    # ---- chunks and inference
+    chunk_size: int | None = None
+    n_action_steps: int | None = None
+    temporal_ensemble_coeff: float | None = None  # None: off (LeRobot measured it hurting in simulation)
+
+    # ---- normalisation: state stays raw in the pipeline (forward kinematics needs radians); the model
+    # normalises its state token with the dataset's statistics, which it saves with its weights.
+    normalization_mapping: dict[str, NormalizationMode] = field(
+        default_factory=lambda: {
+            "VISUAL": NormalizationMode.MEAN_STD,
+            "STATE": NormalizationMode.IDENTITY,
+            "ACTION": NormalizationMode.MEAN_STD,
+        }
+    )
+
+    # ---- training (the paper: Adam at 1e-4)
+    optimizer_lr: float = 1e-4
+    optimizer_weight_decay: float = 0.0
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        _choose("method", self.method, tuple(METHODS))
+        _choose("size", self.size, tuple(SIZES))
+        for preset in (METHODS[self.method], SIZES[self.size]):
+            for name, value in preset.items():
+                if getattr(self, name) is None:
+                    setattr(self, name, value)
+        # Fields a method does not use get a harmless default.
+        for name, default in (("pose_encoding", "fourier"), ("fusion", "film"), ("anchor_frame", "hand")):
+            if getattr(self, name) is None:
+                setattr(self, name, default)
+        _choose("tactile_mode", self.tactile_mode, TACTILE_MODES)
+        _choose("pose_usage", self.pose_usage, POSE_USAGES)
+        _choose("pose_encoding", self.pose_encoding, POSE_ENCODINGS)
+        _choose("fusion", self.fusion, FUSIONS)
+        _choose("anchor_frame", self.anchor_frame, ANCHOR_FRAMES)
+        _choose("backbone", self.backbone, BACKBONES)
+        _choose("tactile_backbone", self.tactile_backbone, BACKBONES)
+        _choose("pose_rotation", self.pose_rotation, ("rotvec", "rot6d"))
+        if self.tactile_mode == "none" and self.pose_usage != "none":
+            raise ValueError(f"pose_usage={self.pose_usage!r} needs tactile sensors, but tactile_mode is 'none'")
+        if self.dim_model % self.n_heads:
+            raise ValueError(f"dim_model ({self.dim_model}) must be a multiple of n_heads ({self.n_heads})")
+        if self.n_action_steps > self.chunk_size:
+            raise ValueError(f"n_action_steps ({self.n_action_steps}) exceeds chunk_size ({self.chunk_size})")
+        if self.temporal_ensemble_coeff is not None and self.n_action_steps != 1:
+            raise ValueError("temporal ensembling queries the policy every step: set n_action_steps=1")
+        if self.n_obs_steps != 1:
+            raise ValueError(f"n_obs_steps={self.n_obs_steps}: only the current observation is supported")
+
+    # ---- features
+    @property
+    def tactile_features(self) -> dict[str, str]:
+        """Tactile image key -> sensor link, in a fixed order (the order of the tactile tokens)."""
+        if self.tactile_mode == "none":
+            return {}
+        if self.tactile_links:
+            return dict(self.tactile_links)
+        keys = [k for k in self.image_features if k.startswith(self.tactile_key_prefix)]
+        return {k: k[len(self.tactile_key_prefix) :] + "_tactile" for k in sorted(keys)}
+
+    @property
+    def camera_features(self) -> list[str]:
+        """Image keys that are cameras: every visual input that is not a tactile image."""
+        tactile = set(self.tactile_links) | {k for k in self.image_features if k.startswith(self.tactile_key_prefix)}
+        return [k for k in self.image_features if k not in tactile]
+
+    def validate_features(self) -> None:
+        if self.robot_state_feature is None:
+            raise ValueError(
+                f"SaTA needs 'observation.state' (joint positions); the inputs are: {sorted(self.input_features)}"
+            )
+        if not self.camera_features and not self.tactile_features:
+            raise ValueError(f"SaTA needs a camera or a tactile image; the inputs are: {sorted(self.input_features)}")
+        for key in self.tactile_links:
+            if key not in self.input_features:
+                raise ValueError(
+                    f"tactile image {key!r} is not an input; the inputs are: {sorted(self.input_features)}"
+                )
+        if self.tactile_mode != "none" and not self.tactile_features:
+            raise ValueError(
+                f"method {self.method!r} needs tactile images (keys starting with {self.tactile_key_prefix!r} or "
+                f"named in tactile_links); the inputs are: {sorted(self.input_features)}"
+            )
+        for key, ft in self.input_features.items():
+            if ft.type is FeatureType.VISUAL and len(ft.shape) != 3:
+                raise ValueError(f"image {key!r} has shape {ft.shape}; expected (C, H, W)")
+
+    def get_optimizer_preset(self) -> AdamConfig:
+        return AdamConfig(lr=self.optimizer_lr, weight_decay=self.optimizer_weight_decay)
+
+    def get_scheduler_preset(self) -> None:
+        return None
+
+    @property
+    def observation_delta_indices(self) -> None:
+        return None
+
+    @property
+    def action_delta_indices(self) -> list[int]:
+        return list(range(self.chunk_size))
+
+    @property
+    def reward_delta_indices(self) -> None:
+        return None
+
+    def preset_fields(self) -> dict[str, object]:
+        """The resolved representation and size fields, for tables and logs."""
+        names = set().union(*METHODS.values(), *SIZES.values())
+        return {f.name: getattr(self, f.name) for f in fields(self) if f.name in names}

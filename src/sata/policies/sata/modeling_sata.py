@@ -1,0 +1,362 @@
+"""The SaTA policy: ACT whose encoder also reads one spatially-anchored token per tactile sensor.
+
+Paper: "Overview" and "Policy Architecture and Training". Align (forward kinematics of observation.state
+inside the policy) -> encode (a shared CNN per tactile image, Fourier features of its pose) -> fuse (FiLM, or
+concatenation, or nothing for the baselines) -> act (ACT: cVAE encoder over [CLS, state, action chunk], a
+transformer encoder over [latent, state, camera tokens, tactile tokens], a decoder with ``chunk_size`` learned
+queries). The transformer layers are LeRobot's ACT layers (``lerobot.policies.act.modeling_act``).
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from itertools import chain
+
+import torch
+import torch.nn.functional as F
+import torchvision
+from lerobot.policies.act.modeling_act import (
+    ACTDecoder,
+    ACTEncoder,
+    ACTSinusoidalPositionEmbedding2d,
+    ACTTemporalEnsembler,
+    create_sinusoidal_pos_embedding,
+)
+from lerobot.policies.pretrained import PreTrainedPolicy
+from lerobot.utils.constants import ACTION, OBS_STATE
+from torch import Tensor, nn
+from torchvision.models._utils import IntermediateLayerGetter
+from torchvision.ops.misc import FrozenBatchNorm2d
+
+from sata.kinematics import SensorKinematics, pose_feature_dim, pose_features
+from sata.nn import FiLM, FourierPoseEncoding
+from sata.policies.sata.configuration_sata import SataConfig
+from sata.robot import ROBOT_JOINTS, bimanual_urdf_path, hand_urdf_path, prefixed
+
+# --------------------------------------------------------------------------------------------------
+# The hand
+
+
+def resolve_urdf(urdf: str) -> str:
+    """'sata:right' / 'sata:left' / 'sata:bimanual' -> the packaged file; anything else is a path."""
+    packaged = {"sata:right": hand_urdf_path("right"), "sata:left": hand_urdf_path("left"),
+                "sata:bimanual": bimanual_urdf_path()}  # fmt: skip
+    if urdf.startswith("sata:") and urdf not in packaged:
+        raise ValueError(f"unknown packaged URDF {urdf!r}; known: {', '.join(packaged)}")
+    return str(packaged.get(urdf, urdf))
+
+
+def default_joint_names(config: SataConfig) -> list[str]:
+    if config.joint_names:
+        return list(config.joint_names)
+    if config.urdf == "sata:bimanual":
+        return list(prefixed(ROBOT_JOINTS, "left_") + prefixed(ROBOT_JOINTS, "right_"))
+    if config.urdf.startswith("sata:"):
+        return list(ROBOT_JOINTS)
+    raise ValueError(f"joint_names is empty: list the order of observation.state for {config.urdf}")
+
+
+def make_kinematics(config: SataConfig) -> SensorKinematics:
+    """SensorKinematics of the configured tactile sensors, each anchored to its own hand's base link."""
+    links = list(config.tactile_features.values())
+    joints = default_joint_names(config)
+    state_dim = config.robot_state_feature.shape[0]
+    if state_dim != len(joints):
+        raise ValueError(
+            f"observation.state has width {state_dim}, but the joint order has {len(joints)} joints: {joints}"
+        )
+    bases = []
+    for link in links:
+        side = next((p for p in ("left_", "right_") if link.startswith(p)), "")
+        bases.append(side + config.hand_base_link if side else config.hand_base_link)
+    return SensorKinematics.from_urdf(resolve_urdf(config.urdf), joints, bases, links)
+
+
+# --------------------------------------------------------------------------------------------------
+# Backbones
+
+
+def make_backbone(name: str, in_channels: int, cnn_width: int, pretrained: str | None) -> tuple[nn.Module, int]:
+    """A CNN returning a feature map, and its channel count. 'cnn' is three stride-2 3x3 convolutions
+    (spatial size / 8); 'resnet18' / 'resnet34' are torchvision's up to layer4 (spatial size / 32)."""
+    if name == "cnn":
+        w = cnn_width
+        net = nn.Sequential(
+            nn.Conv2d(in_channels, w // 2, 3, stride=2, padding=1), nn.GroupNorm(4, w // 2), nn.ReLU(),
+            nn.Conv2d(w // 2, w, 3, stride=2, padding=1), nn.GroupNorm(4, w), nn.ReLU(),
+            nn.Conv2d(w, w, 3, stride=2, padding=1), nn.GroupNorm(4, w), nn.ReLU(),
+        )  # fmt: skip
+        return net, w
+    norm = FrozenBatchNorm2d if pretrained else nn.BatchNorm2d
+    resnet = getattr(torchvision.models, name)(weights=pretrained, norm_layer=norm)
+    if in_channels != 3:
+        resnet.conv1 = nn.Conv2d(in_channels, 64, kernel_size=7, stride=2, padding=3, bias=False)
+    return IntermediateLayerGetter(resnet, return_layers={"layer4": "feature_map"}), resnet.fc.in_features
+
+
+def _features(backbone: nn.Module, x: Tensor) -> Tensor:
+    out = backbone(x)
+    return out["feature_map"] if isinstance(out, dict) else out
+
+
+# --------------------------------------------------------------------------------------------------
+# Tactile tokens
+
+
+class TactileTokenizer(nn.Module):
+    """Tactile images (B, S, C, H, W) and their poses (B, S, P) -> tokens (B, S, D).
+
+    shared backbone -> feature map -> [FiLM by, or concatenation with, the pose encoding] -> average pool ->
+    linear to the model width. The per-sensor identity embedding is added by the caller (as a positional
+    embedding of the encoder)."""
+
+    def __init__(self, config: SataConfig, in_channels: int):
+        super().__init__()
+        self.config = config
+        self.backbone, channels = make_backbone(
+            config.tactile_backbone, in_channels, config.cnn_width, config.pretrained_backbone_weights
+        )
+        self.pose_encoder = None
+        if config.pose_usage == "token":
+            bands = config.fourier_bands if config.pose_encoding == "fourier" else 0
+            self.pose_encoder = FourierPoseEncoding(bands, config.fourier_length_scale_m, config.pose_rotation)
+            if config.fusion == "film":
+                self.film = FiLM(channels, self.pose_encoder.out_dim, config.film_hidden_dim)
+            else:  # concatenation + a linear (1x1 conv) map back to the channel count
+                self.concat_proj = nn.Conv2d(channels + self.pose_encoder.out_dim, channels, kernel_size=1)
+        self.proj = nn.Linear(channels, config.dim_model)
+
+    def forward(self, images: Tensor, poses: Tensor | None) -> Tensor:
+        B, S = images.shape[:2]
+        x = _features(self.backbone, images.flatten(0, 1))  # (B*S, C', h, w)
+        if self.pose_encoder is not None:
+            cond = self.pose_encoder(poses.flatten(0, 1))  # (B*S, E)
+            if self.config.fusion == "film":
+                x = self.film(x, cond)
+            else:
+                cond_map = cond[:, :, None, None].expand(-1, -1, *x.shape[-2:])  # (B*S, E, h, w)
+                x = self.concat_proj(torch.cat([x, cond_map], dim=1))  # (B*S, C', h, w)
+        x = x.mean(dim=(-2, -1))  # (B*S, C')
+        return self.proj(x).view(B, S, -1)  # (B, S, D)
+
+
+# --------------------------------------------------------------------------------------------------
+# The model
+
+
+class SataModel(nn.Module):
+    """Plain torch: ``forward(batch) -> (actions (B, chunk, A), (mu, log_var) or (None, None))``.
+
+    batch: ``observation.state`` (B, J) raw joint positions, every camera key (B, 3, H, W) and tactile key
+    (B, C, H, W) as normalised images, and in training ``action`` (B, chunk, A)."""
+
+    def __init__(self, config: SataConfig, state_mean: Tensor | None = None, state_std: Tensor | None = None):
+        super().__init__()
+        self.config = config
+        D = config.dim_model
+        J = config.robot_state_feature.shape[0]
+        A = config.action_feature.shape[0]
+        self.camera_keys = config.camera_features
+        self.tactile_keys = list(config.tactile_features)
+        S = len(self.tactile_keys)
+        # State statistics of the dataset (saved with the weights); the pipeline leaves the state raw for FK.
+        self.register_buffer("state_mean", torch.zeros(J) if state_mean is None else state_mean.float().clone())
+        self.register_buffer("state_std", torch.ones(J) if state_std is None else state_std.float().clone())
+
+        self.kinematics = make_kinematics(config) if config.pose_usage != "none" else None
+        pose_dim = pose_feature_dim(config.pose_rotation)
+
+        # cVAE encoder over [CLS, state, action chunk] (training only; z = 0 at inference).
+        if config.use_vae:
+            self.vae_encoder = ACTEncoder(config, is_vae_encoder=True)
+            self.vae_encoder_cls_embed = nn.Embedding(1, D)
+            self.vae_encoder_state_proj = nn.Linear(J, D)
+            self.vae_encoder_action_proj = nn.Linear(A, D)
+            self.vae_encoder_latent_proj = nn.Linear(D, 2 * config.latent_dim)
+            self.register_buffer(
+                "vae_encoder_pos_enc", create_sinusoidal_pos_embedding(2 + config.chunk_size, D).unsqueeze(0)
+            )  # (1, 2 + chunk, D)
+
+        # Cameras: a shared backbone; feature-map pixels become tokens with 2D sine positions + a camera embedding.
+        if self.camera_keys:
+            channels = {config.input_features[k].shape[0] for k in self.camera_keys}
+            if len(channels) != 1:
+                raise ValueError(f"cameras must share a channel count; got {sorted(channels)}")
+            self.backbone, cam_channels = make_backbone(
+                config.backbone, channels.pop(), config.cnn_width, config.pretrained_backbone_weights
+            )
+            self.camera_proj = nn.Conv2d(cam_channels, D, kernel_size=1)
+            self.camera_pos_2d = ACTSinusoidalPositionEmbedding2d(D // 2)
+            self.camera_embed = nn.Embedding(len(self.camera_keys), D)
+
+        # Tactile: one token per sensor, always present, with a learned identity embedding per sensor.
+        if self.tactile_keys:
+            shapes = {tuple(config.input_features[k].shape) for k in self.tactile_keys}
+            if len(shapes) != 1:
+                raise ValueError(f"tactile images share one backbone and must have one shape; got {sorted(shapes)}")
+            self.tactile = TactileTokenizer(config, in_channels=shapes.pop()[0])
+            self.sensor_embed = nn.Embedding(S, D)
+        if config.pose_usage == "state":  # Tactile-Global: the raw poses of all sensors join the state token
+            self.global_pose_encoder = FourierPoseEncoding(0, config.fourier_length_scale_m, config.pose_rotation)
+        state_in = J + (S * pose_dim if config.pose_usage == "state" else 0)
+        self.state_proj = nn.Linear(state_in, D)
+        self.latent_proj = nn.Linear(config.latent_dim, D)
+        self.token_pos_1d = nn.Embedding(2, D)  # latent, state
+
+        self.encoder = ACTEncoder(config)
+        self.decoder = ACTDecoder(config)
+        self.decoder_pos_embed = nn.Embedding(config.chunk_size, D)
+        self.action_head = nn.Linear(D, A)
+        for p in chain(self.encoder.parameters(), self.decoder.parameters()):
+            if p.dim() > 1:
+                nn.init.xavier_uniform_(p)
+
+    # ----------------------------------------------------------------------------------------------
+    def sensor_poses(self, state: Tensor) -> Tensor:
+        """(B, J) raw joint positions -> (B, S, P) pose features in the configured anchor frame."""
+        poses = self.kinematics(state)
+        T = poses.T_base_sensor if self.config.anchor_frame == "hand" else poses.T_world_sensor  # (B, S, 4, 4)
+        return pose_features(T, self.config.pose_rotation).to(state.dtype)  # (B, S, P)
+
+    def tactile_tokens(self, batch: dict[str, Tensor]) -> tuple[Tensor, Tensor | None]:
+        """(B, S, D) tokens and the (B, S, P) poses they were anchored with (None without poses)."""
+        images = torch.stack([batch[k] for k in self.tactile_keys], dim=1)  # (B, S, C, H, W)
+        poses = self.sensor_poses(batch[OBS_STATE]) if self.kinematics is not None else None
+        return self.tactile(images, poses if self.config.pose_usage == "token" else None), poses
+
+    def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, tuple[Tensor, Tensor] | tuple[None, None]]:
+        cfg = self.config
+        state = batch[OBS_STATE]  # (B, J) raw
+        B = state.shape[0]
+        state_n = (state - self.state_mean) / self.state_std.clamp_min(1e-4)  # (B, J)
+
+        if cfg.use_vae and self.training and ACTION in batch:
+            cls = self.vae_encoder_cls_embed.weight.expand(B, 1, -1)  # (B, 1, D)
+            vae_in = torch.cat(
+                [cls, self.vae_encoder_state_proj(state_n).unsqueeze(1), self.vae_encoder_action_proj(batch[ACTION])],
+                dim=1,
+            )  # (B, 2 + chunk, D)
+            key_padding = None  # padded actions past an episode's end are masked out of the cVAE encoder
+            if "action_is_pad" in batch:
+                not_pad = torch.zeros(B, 2, dtype=torch.bool, device=state.device)  # CLS and state
+                key_padding = torch.cat([not_pad, batch["action_is_pad"]], dim=1)  # (B, 2 + chunk)
+            out = self.vae_encoder(
+                vae_in.permute(1, 0, 2),
+                pos_embed=self.vae_encoder_pos_enc.permute(1, 0, 2),
+                key_padding_mask=key_padding,
+            )[0]  # (B, D): the CLS token
+            latent_params = self.vae_encoder_latent_proj(out)  # (B, 2L)
+            mu, log_var = latent_params.chunk(2, dim=-1)  # (B, L) each
+            z = mu + log_var.mul(0.5).exp() * torch.randn_like(mu)
+        else:
+            mu = log_var = None
+            z = torch.zeros(B, cfg.latent_dim, dtype=state.dtype, device=state.device)
+
+        tokens, pos = [], []  # each (L_i, B, D) and (L_i, 1 or B, D)
+        tactile, poses = self.tactile_tokens(batch) if self.tactile_keys else (None, None)
+        state_in = state_n
+        if cfg.pose_usage == "state":
+            state_in = torch.cat([state_n, self.global_pose_encoder(poses).flatten(1)], dim=-1)  # (B, J + S*P)
+        tokens += [self.latent_proj(z).unsqueeze(0), self.state_proj(state_in).unsqueeze(0)]
+        pos += [self.token_pos_1d.weight[:1, None], self.token_pos_1d.weight[1:, None]]
+        for i, key in enumerate(self.camera_keys):
+            fmap = self.camera_proj(_features(self.backbone, batch[key]))  # (B, D, h, w)
+            cam_pos = self.camera_pos_2d(fmap) + self.camera_embed.weight[i][None, :, None, None]  # (1, D, h, w)
+            tokens.append(fmap.flatten(2).permute(2, 0, 1))  # (h*w, B, D)
+            pos.append(cam_pos.flatten(2).permute(2, 0, 1))  # (h*w, 1, D)
+        if tactile is not None:
+            tokens.append(tactile.permute(1, 0, 2))  # (S, B, D)
+            pos.append(self.sensor_embed.weight[:, None])  # (S, 1, D)
+        x = torch.cat(tokens, dim=0)  # (L, B, D)
+        pos_embed = torch.cat(pos, dim=0)  # (L, 1, D)
+
+        memory = self.encoder(x, pos_embed=pos_embed)  # (L, B, D)
+        queries = torch.zeros(cfg.chunk_size, B, cfg.dim_model, dtype=x.dtype, device=x.device)
+        out = self.decoder(
+            queries, memory, encoder_pos_embed=pos_embed, decoder_pos_embed=self.decoder_pos_embed.weight.unsqueeze(1)
+        )  # (chunk, B, D)
+        actions = self.action_head(out.transpose(0, 1))  # (B, chunk, A)
+        return actions, (mu, log_var)
+
+
+# --------------------------------------------------------------------------------------------------
+# The LeRobot policy
+
+
+class SataPolicy(PreTrainedPolicy):
+    """LeRobot policy around ``SataModel``: ``forward(batch) -> (loss, info)``, ``select_action`` with an action
+    queue (or temporal ensembling), ``predict_action_chunk``. Never mutates its input batch."""
+
+    config_class = SataConfig
+    name = "sata"
+
+    def __init__(self, config: SataConfig, dataset_stats: dict | None = None, **kwargs):
+        super().__init__(config)
+        config.validate_features()
+        self.config = config
+        mean = std = None
+        if dataset_stats and OBS_STATE in dataset_stats:
+            mean = torch.as_tensor(dataset_stats[OBS_STATE]["mean"], dtype=torch.float32)
+            std = torch.as_tensor(dataset_stats[OBS_STATE]["std"], dtype=torch.float32)
+        self.model = SataModel(config, mean, std)
+        if config.temporal_ensemble_coeff is not None:
+            self.temporal_ensembler = ACTTemporalEnsembler(config.temporal_ensemble_coeff, config.chunk_size)
+        self.reset()
+
+    def get_optim_params(self):
+        return self.parameters()
+
+    def reset(self) -> None:
+        if self.config.temporal_ensemble_coeff is not None:
+            self.temporal_ensembler.reset()
+        else:
+            self._action_queue = deque(maxlen=self.config.n_action_steps)
+
+    def _check(self, batch: dict[str, Tensor], training: bool) -> None:
+        required = [OBS_STATE, *self.model.camera_keys, *self.model.tactile_keys] + ([ACTION] if training else [])
+        missing = [k for k in required if k not in batch]
+        if missing:
+            raise KeyError(f"batch lacks {missing}; it has: {sorted(batch)}")
+        for key in required:
+            value = batch[key]
+            if torch.is_tensor(value) and value.is_floating_point() and not torch.isfinite(value).all():
+                raise ValueError(f"{key!r} contains NaN or infinite values")
+        width = batch[OBS_STATE].shape[-1]
+        if width != self.config.robot_state_feature.shape[0]:
+            raise ValueError(
+                f"observation.state has width {width}; expected {self.config.robot_state_feature.shape[0]}"
+            )
+
+    @torch.no_grad()
+    def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
+        self.eval()
+        self._check(batch, training=False)
+        return self.model(batch)[0]  # (B, chunk, A)
+
+    @torch.no_grad()
+    def select_action(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
+        self.eval()
+        if self.config.temporal_ensemble_coeff is not None:
+            return self.temporal_ensembler.update(self.predict_action_chunk(batch))
+        if len(self._action_queue) == 0:
+            actions = self.predict_action_chunk(batch)[:, : self.config.n_action_steps]  # (B, n, A)
+            self._action_queue.extend(actions.transpose(0, 1))  # n x (B, A)
+        return self._action_queue.popleft()
+
+    def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict]:
+        self._check(batch, training=True)
+        actions_hat, (mu, log_var) = self.model(batch)
+        abs_err = F.l1_loss(batch[ACTION], actions_hat, reduction="none")  # (B, chunk, A)
+        valid = (
+            ~batch["action_is_pad"].unsqueeze(-1)
+            if "action_is_pad" in batch
+            else torch.ones_like(abs_err[..., :1], dtype=torch.bool)
+        )
+        l1 = (abs_err * valid).sum() / (valid.sum() * abs_err.shape[-1]).clamp_min(1)
+        info = {"l1_loss": l1.item()}
+        loss = l1
+        if mu is not None:
+            kld = (-0.5 * (1 + log_var - mu.pow(2) - log_var.exp())).sum(-1).mean()
+            info["kld_loss"] = kld.item()
+            loss = l1 + self.config.kl_weight * kld
+        return loss, info

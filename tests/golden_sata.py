@@ -1,0 +1,39 @@
+"""Golden numbers of a tiny seeded SaTA policy on CPU: loss, gradient norm and the first action chunk.
+
+Regenerate (only when a change of numbers is intended, and say why in the commit):
+    .venv/bin/python tests/golden_sata.py --write
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import torch
+from safetensors.torch import save_file
+
+from policy_fixtures import make_batch, make_policy, observation
+
+GOLDEN = Path(__file__).parent / "golden" / "sata_cpu_tiny.safetensors"
+
+
+def compute() -> dict[str, torch.Tensor]:
+    torch.set_num_threads(1)
+    policy = make_policy("sata", seed=0)
+    batch = make_batch(policy.config, seed=0)
+    policy.train()
+    torch.manual_seed(1)  # the cVAE's sample and dropout
+    loss, _ = policy(batch)
+    loss.backward()
+    grad_norm = torch.sqrt(sum(p.grad.pow(2).sum() for p in policy.parameters() if p.grad is not None))
+    actions = policy.predict_action_chunk(observation(batch))
+    return {"loss": loss.detach().reshape(1), "grad_norm": grad_norm.reshape(1), "actions": actions}
+
+
+if __name__ == "__main__":
+    if "--write" not in sys.argv:
+        sys.exit(__doc__)
+    sys.path.insert(0, str(Path(__file__).parent))
+    GOLDEN.parent.mkdir(exist_ok=True)
+    save_file(compute(), str(GOLDEN))
+    print(f"wrote {GOLDEN}")

@@ -1,0 +1,82 @@
+"""End to end through LeRobot: a tiny LeRobotDataset made here, `lerobot-train --policy.type=sata` for a few
+steps, then the checkpoint reloads with `from_pretrained` and drives `select_action` through its processors."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from sata.robot import FINGERS, ROBOT_JOINTS
+
+
+def make_tiny_dataset(root: Path, episodes: int = 2, frames: int = 20):
+    from lerobot.datasets import LeRobotDataset
+
+    J = len(ROBOT_JOINTS)
+    image = {"dtype": "image", "names": ["height", "width", "channel"]}
+    features = {
+        "observation.state": {"dtype": "float32", "shape": (J,), "names": list(ROBOT_JOINTS)},
+        "action": {"dtype": "float32", "shape": (J,), "names": list(ROBOT_JOINTS)},
+        "observation.images.head": {**image, "shape": (32, 32, 3)},
+    }
+    for f in FINGERS:
+        features[f"observation.images.tactile_{f}"] = {**image, "shape": (16, 16, 3)}
+    ds = LeRobotDataset.create(repo_id="local/sata_tiny", fps=30, features=features, root=root, use_videos=False)
+    rng = np.random.default_rng(0)
+    for _ in range(episodes):
+        for _ in range(frames):
+            frame = {
+                "observation.state": rng.uniform(-0.3, 0.3, J).astype(np.float32),
+                "action": rng.uniform(-0.3, 0.3, J).astype(np.float32),
+                "observation.images.head": rng.integers(0, 255, (32, 32, 3), dtype=np.uint8),
+                "task": "touch",
+            }
+            for f in FINGERS:
+                frame[f"observation.images.tactile_{f}"] = rng.integers(0, 255, (16, 16, 3), dtype=np.uint8)
+            ds.add_frame(frame)
+        ds.save_episode()
+    ds.finalize()
+    return ds
+
+
+def test_lerobot_train_then_reload_and_select_action(tmp_path):
+    data, out = tmp_path / "data", tmp_path / "train"
+    make_tiny_dataset(data)
+    lerobot_train = Path(sys.executable).parent / "lerobot-train"
+    env = {**os.environ, "HF_HUB_OFFLINE": "1", "HF_LEROBOT_HOME": str(tmp_path / "hf")}
+    cmd = [str(lerobot_train), "--policy.type=sata", "--policy.method=sata", "--policy.chunk_size=8",
+           "--policy.n_action_steps=4", "--dataset.repo_id=local/sata_tiny", f"--dataset.root={data}",
+           "--steps=3", "--batch_size=2", "--num_workers=0", "--policy.device=cpu", "--policy.push_to_hub=false",
+           "--wandb.enable=false", "--save_freq=3", "--log_freq=1", f"--output_dir={out}"]  # fmt: skip
+    result = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=600, check=False)
+    assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
+    assert "step:3" in result.stdout + result.stderr
+
+    model_dir = out / "checkpoints" / "000003" / "pretrained_model"
+    config = json.loads((model_dir / "config.json").read_text())
+    assert config["type"] == "sata" and config["method"] == "sata"
+
+    from lerobot.datasets import LeRobotDataset
+    from lerobot.policies.factory import make_pre_post_processors
+
+    import lerobot_policy_sata  # noqa: F401  (outside LeRobot's CLIs, import the plugin before loading)
+    from sata.policies.sata import SataPolicy
+
+    policy = SataPolicy.from_pretrained(model_dir)
+    pre, post = make_pre_post_processors(policy.config, pretrained_path=str(model_dir))
+    ds = LeRobotDataset("local/sata_tiny", root=data)
+    # The state statistics of the dataset were saved with the weights.
+    torch.testing.assert_close(
+        policy.model.state_mean, torch.as_tensor(ds.meta.stats["observation.state"]["mean"]).float()
+    )
+    frame = ds[0]
+    obs = {k: v for k, v in frame.items() if k.startswith("observation")}
+    policy.reset()
+    action = post(policy.select_action(pre(obs)))
+    assert action.shape == (1, len(ROBOT_JOINTS)) and torch.isfinite(action).all()

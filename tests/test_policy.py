@@ -1,0 +1,181 @@
+"""The SaTA policy family: every method preset trains, saves, reloads; anchoring is real; bad input is named."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from policy_fixtures import CAMERA, TACTILE_KEYS, make_batch, make_config, make_policy, observation
+from sata.policies.sata import METHODS, SataConfig, SataPolicy
+from sata.robot import ARM_JOINTS, ROBOT_JOINTS
+
+
+@pytest.mark.parametrize("method", list(METHODS))
+def test_every_method_trains_and_reloads(method, tmp_path):
+    policy = make_policy(method)
+    batch = make_batch(policy.config)
+    before = {k: v.clone() for k, v in batch.items()}
+    policy.train()
+    loss, info = policy(batch)
+    assert torch.isfinite(loss) and set(info) == {"l1_loss", "kld_loss"}
+    assert set(batch) == set(before) and all(torch.equal(batch[k], before[k]) for k in batch), "batch mutated"
+    # Gradients reach every trainable parameter. FiLM starts as the identity (its last layer is zero, so the
+    # layers before it get zero gradient on the first step): take one Adam step, then check all of them.
+    opt = torch.optim.Adam(policy.parameters(), lr=1e-3)
+    loss.backward()
+    opt.step()
+    opt.zero_grad()
+    policy(batch)[0].backward()
+    dead = [n for n, p in policy.named_parameters() if p.requires_grad and (p.grad is None or p.grad.abs().sum() == 0)]
+    assert dead == []
+    # Shapes, and save -> load gives identical actions.
+    obs = observation(make_batch(policy.config, seed=1, training=False))
+    chunk = policy.predict_action_chunk(obs)
+    assert chunk.shape == (3, policy.config.chunk_size, len(ROBOT_JOINTS))
+    policy.save_pretrained(tmp_path)
+    loaded = SataPolicy.from_pretrained(tmp_path)
+    assert loaded.config.method == method
+    torch.testing.assert_close(loaded.predict_action_chunk(obs), chunk, rtol=0, atol=0)
+    policy.reset()
+    first = policy.select_action(obs)
+    torch.testing.assert_close(first, chunk[:, 0])
+
+
+def _perturb_film(policy: SataPolicy) -> None:
+    """FiLM is the identity at initialisation; give its last layer weights so the pose has an effect."""
+    torch.manual_seed(5)
+    last = policy.model.tactile.film.mlp[-1]
+    with torch.no_grad():
+        last.weight.normal_(0, 0.5)
+        last.bias.normal_(0, 0.5)
+
+
+def _tokens(policy: SataPolicy, batch) -> torch.Tensor:
+    policy.eval()
+    with torch.no_grad():
+        return policy.model.tactile_tokens(batch)[0]  # (B, S, D)
+
+
+def _with_joints(batch, names, delta):
+    b = dict(batch)
+    state = b["observation.state"].clone()
+    for n in names:
+        state[:, ROBOT_JOINTS.index(n)] += delta
+    b["observation.state"] = state
+    return b
+
+
+def test_sata_token_changes_only_where_the_pose_changes():
+    policy = make_policy("sata")
+    _perturb_film(policy)
+    batch = make_batch(policy.config, training=False)
+    moved = _with_joints(batch, ["index_pip"], 0.3)  # moves the index sensor only, in the hand frame
+    a, b = _tokens(policy, batch), _tokens(policy, moved)
+    index = policy.model.tactile_keys.index("observation.images.tactile_index")  # tokens follow sorted keys
+    changed = (a - b).abs().amax(dim=(0, 2))  # (S,)
+    assert changed[index] > 1e-3
+    assert torch.all(changed[torch.arange(len(TACTILE_KEYS)) != index] == 0)
+
+
+def test_tactile_flat_tokens_ignore_the_pose():
+    policy = make_policy("tactile_flat")
+    batch = make_batch(policy.config, training=False)
+    moved = _with_joints(batch, ["index_pip", "thumb_mcp"], 0.3)
+    assert torch.equal(_tokens(policy, batch), _tokens(policy, moved))
+
+
+def test_hand_frame_tokens_ignore_the_arm_and_world_frame_tokens_do_not():
+    arm_moved = lambda b: _with_joints(b, ARM_JOINTS, 0.2)  # noqa: E731
+    hand = make_policy("sata")
+    _perturb_film(hand)
+    batch = make_batch(hand.config, training=False)
+    assert torch.equal(_tokens(hand, batch), _tokens(hand, arm_moved(batch)))
+    world = make_policy("sata_world")
+    _perturb_film(world)
+    changed = (_tokens(world, batch) - _tokens(world, arm_moved(batch))).abs().amax(dim=(0, 2))
+    assert torch.all(changed > 1e-4)
+
+
+def test_tactile_global_feeds_all_poses_to_the_state_token():
+    policy = make_policy("tactile_global")
+    assert policy.model.state_proj.in_features == len(ROBOT_JOINTS) + 5 * 9  # 5 sensors x (3 + rot6d)
+    batch = make_batch(policy.config, training=False)
+    a = policy.predict_action_chunk(batch)
+    b = policy.predict_action_chunk(_with_joints(batch, ["index_pip"], 0.3))
+    assert not torch.equal(a, b)
+
+
+def test_sensor_identity_embeddings_differ():
+    policy = make_policy("tactile_flat")
+    emb = policy.model.sensor_embed.weight  # (S, D)
+    assert emb.shape[0] == 5 and torch.linalg.matrix_rank(emb) == 5
+
+
+def test_temporal_ensembling_matches_the_offline_formula():
+    """select_action at step t = sum_i w_i a_i[t - i] / sum_i w_i over the chunks a_i predicted at steps
+    i <= t still covering t, with w = exp(-m k), k = 0 for the oldest (ACT, Algorithm 2)."""
+    m, chunk, A = 0.1, 5, 28
+    policy = make_policy("vision_only", chunk_size=chunk, n_action_steps=1, temporal_ensemble_coeff=m)
+    chunks = [torch.randn(1, chunk, A, generator=torch.Generator().manual_seed(i)) for i in range(8)]
+    calls = iter(chunks)
+    policy.predict_action_chunk = lambda batch, **kw: next(calls)  # the network's output, fixed per step
+    policy.reset()
+    for t in range(8):
+        got = policy.select_action({})
+        contributors = [i for i in range(t + 1) if t - i < chunk]  # oldest first
+        w = torch.tensor([math.exp(-m * k) for k in range(len(contributors))])
+        expected = sum(wk * chunks[i][0, t - i] for wk, i in zip(w, contributors, strict=True)) / w.sum()
+        torch.testing.assert_close(got[0], expected, rtol=1e-5, atol=1e-6)
+
+
+# ------------------------------------------------------------------------------------------ bad input
+
+
+def test_missing_key_lists_the_batch_keys():
+    policy = make_policy("sata")
+    batch = observation(make_batch(policy.config, training=False))
+    del batch[CAMERA]
+    with pytest.raises(KeyError, match=r"lacks \['observation.images.head'\]; it has: \['observation.images.tact"):
+        policy.predict_action_chunk(batch)
+
+
+def test_nan_observation_is_rejected_with_its_key():
+    policy = make_policy("sata")
+    batch = observation(make_batch(policy.config, training=False))
+    batch["observation.images.tactile_ring"][0, 0, 0, 0] = float("nan")
+    with pytest.raises(ValueError, match=r"'observation.images.tactile_ring' contains NaN"):
+        policy.select_action(batch)
+
+
+def test_state_width_mismatch_gives_the_expected_width():
+    with pytest.raises(ValueError, match=r"observation.state has width 28, but the joint order has 22 joints"):
+        make_policy("sata", joint_names=list(ROBOT_JOINTS[6:]))
+    policy = make_policy("vision_only")
+    batch = observation(make_batch(policy.config, training=False))
+    batch["observation.state"] = batch["observation.state"][:, :20]
+    with pytest.raises(ValueError, match="width 20; expected 28"):
+        policy.predict_action_chunk(batch)
+
+
+def test_unknown_presets_list_the_known_ones():
+    with pytest.raises(ValueError, match=r"unknown method 'sata_v2'; known: vision_only, tactile_flat, tactile_global"):
+        make_config("sata_v2")
+    with pytest.raises(ValueError, match=r"unknown size 'huge'; known: paper, cpu"):
+        SataConfig(size="huge")
+
+
+def test_a_dataset_without_tactile_images_is_told_what_it_has():
+    from lerobot.configs.types import FeatureType, PolicyFeature
+
+    cfg = SataConfig(
+        method="sata",
+        input_features={
+            "observation.state": PolicyFeature(FeatureType.STATE, (28,)),
+            CAMERA: PolicyFeature(FeatureType.VISUAL, (3, 32, 32)),
+        },
+        output_features={"action": PolicyFeature(FeatureType.ACTION, (28,))},
+    )
+    with pytest.raises(ValueError, match=r"needs tactile images .* the inputs are: \['observation.images.head'"):
+        SataPolicy(cfg)
