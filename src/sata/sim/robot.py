@@ -1,0 +1,210 @@
+"""The SaTA hand as a MuJoCo robot: the packaged URDF, position actuators on every joint, tactile fingertips,
+cameras, and the contact and solver settings that keep a pinch grasp from slipping.
+
+Paper: "Hardware Platform" (target joint positions out, 30 Hz control). The action is the vector of target
+joint positions in ``joint_names`` order; physics runs at 1/480 s, 16 substeps per 30 Hz control step.
+The task environments (a later step) add their objects to the spec before it compiles.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import mujoco
+import numpy as np
+
+from sata.robot import ARM_JOINTS, FINGERS, HAND_BASE_LINK, ROBOT_JOINTS, SENSOR_LINKS, hand_urdf_path
+from sata.robot.description import rpy_to_matrix
+from sata.sim.tactile import TactilePadConfig, TactileReader, add_tactile_pads
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """The simulated robot (one arm + right hand)."""
+
+    control_hz: float = 30.0
+    substeps: int = 16  # physics steps per control step: timestep = 1 / (30 * 16) s = 2.08 ms
+    tactile: TactilePadConfig = field(default_factory=TactilePadConfig)
+    camera_hw: tuple[int, int] = (64, 64)  # (H, W) of every RGB camera
+    # Where the arm's base sits in the world (m, rad); tasks randomise it per episode.
+    base_pos_m: tuple[float, float, float] = (0.0, 0.0, 0.35)
+    base_rpy: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    # Position-servo stiffness; damping is critical (dampratio 1).
+    kp_arm_prismatic: float = 2000.0  # N/m
+    kp_arm_revolute: float = 50.0  # N m / rad
+    kp_finger: float = 2.0  # N m / rad
+    armature_finger: float = 0.001  # kg m^2: keeps light finger links stable under stiff servos
+    armature_arm: float = 0.01
+
+    @property
+    def timestep_s(self) -> float:
+        return 1.0 / (self.control_hz * self.substeps)
+
+
+# Contact parameters of the fingertip pads, from the pinch-grasp prototype (stack facts): soft-ish, elliptic
+# friction cone with torsional and rolling friction (condim 6).
+PAD_CONTACT = {
+    "condim": 6,
+    "friction": [1.0, 0.005, 0.0001],
+    "solref": [0.004, 1.0],
+    "solimp": [0.95, 0.99, 0.001, 0.5, 2.0],  # MuJoCo's last two defaults (midpoint, power)
+}
+
+
+def _quat(rpy) -> list[float]:
+    q = np.zeros(4)
+    mujoco.mju_mat2Quat(q, rpy_to_matrix(rpy).reshape(-1))
+    return q.tolist()
+
+
+def build_robot_spec(config: SimConfig, add_task: Callable[[mujoco.MjSpec], None] | None = None) -> mujoco.MjSpec:
+    """The MjSpec of the robot in a world with a floor, a light and the cameras; ``add_task`` adds objects."""
+    spec = mujoco.MjSpec.from_file(str(hand_urdf_path("right")))
+    spec.option.timestep = config.timestep_s
+    spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+    spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
+    spec.option.impratio = 10.0
+    spec.option.noslip_iterations = 5
+    spec.visual.quality.shadowsize = 0  # shadows dominate CPU rendering
+    spec.visual.quality.offsamples = 0
+    # Coarser capsule and cylinder tessellation: 28 slices cost 7 ms per 64x64 CPU frame, 8 slices 1.5 ms.
+    spec.visual.quality.numslices = 8
+    spec.visual.quality.numstacks = 4
+    spec.visual.global_.offwidth = max(640, config.camera_hw[1])
+    spec.visual.global_.offheight = max(480, config.camera_hw[0])
+
+    base = spec.body("base")
+    base.pos = list(config.base_pos_m)
+    base.quat = _quat(config.base_rpy)
+    for body in spec.bodies:
+        if body.name != "world":
+            body.gravcomp = 1.0  # the servos hold positions; gravity acts on the objects only
+    for name in ROBOT_JOINTS:
+        joint = spec.joint(name)
+        arm = name in ARM_JOINTS
+        joint.armature = config.armature_arm if arm else config.armature_finger
+        act = spec.add_actuator()
+        act.name = name
+        act.target = name
+        act.trntype = mujoco.mjtTrn.mjTRN_JOINT
+        if arm:
+            kp = config.kp_arm_prismatic if joint.type == mujoco.mjtJoint.mjJNT_SLIDE else config.kp_arm_revolute
+            act.forcerange = [-500.0, 500.0]
+        else:
+            kp = config.kp_finger
+            act.forcerange = [-5.0, 5.0]
+        act.forcelimited = mujoco.mjtLimited.mjLIMITED_TRUE
+        act.set_to_position(kp=kp, dampratio=1.0, inheritrange=True)
+    # Fingertip pads: contact parameters and the tactile sensors.
+    for geom in spec.geoms:
+        parent = geom.parent.name if geom.parent is not None else ""
+        if parent in SENSOR_LINKS and geom.contype:
+            geom.condim = PAD_CONTACT["condim"]
+            geom.friction = PAD_CONTACT["friction"]
+            geom.solref = PAD_CONTACT["solref"]
+            geom.solimp = PAD_CONTACT["solimp"]
+    add_tactile_pads(spec, SENSOR_LINKS, config.tactile)
+    # The arm is a kinematic stand-in: its base and wrist shapes are markers, not obstacles.
+    for geom in spec.geoms:
+        if geom.parent is not None and geom.parent.name in ("base", "wrist", *(f"{j}_link" for j in ARM_JOINTS)):
+            geom.contype = 0
+            geom.conaffinity = 0
+    # The proximal phalanges start inside the palm box at their joints: those contacts are not real.
+    for f in FINGERS:
+        first = "thumb_metacarpal" if f == "thumb" else f"{f}_proximal"
+        spec.add_exclude(bodyname1=HAND_BASE_LINK if f != "little" else "little_metacarpal", bodyname2=first)
+    spec.add_exclude(bodyname1=HAND_BASE_LINK, bodyname2="little_proximal")
+    spec.add_exclude(bodyname1=HAND_BASE_LINK, bodyname2="thumb_proximal")  # the thumb rests along the palm at zero
+
+    world = spec.worldbody
+    # (a plane's third size is its render grid spacing: 0.01 m made 40k quads and 10 ms per CPU frame)
+    world.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[1, 1, 0.25], rgba=[0.8, 0.8, 0.8, 1])
+    world.add_light(name="top", pos=[0, 0, 1.5], dir=[0, 0, -1], diffuse=[0.8, 0.8, 0.8])
+    # The head camera looks at the workspace in front of the base; the wrist camera along the fingers.
+    head = world.add_camera(name="head", pos=[-0.25, 0.0, 0.75])
+    head.mode = mujoco.mjtCamLight.mjCAMLIGHT_TARGETBODY
+    head.targetbody = HAND_BASE_LINK
+    head.fovy = 60.0
+    # Behind the knuckles on the back of the hand, looking past the fingertips toward the palmar side (where
+    # grasped objects are), the back of the hand up in the image.
+    wrist = spec.body(HAND_BASE_LINK).add_camera(name="wrist", pos=[-0.05, 0.0, 0.02])
+    wrist.quat = _look_quat(forward=(0.5, 0.0, 1.0), up=(-1.0, 0.0, 0.0))
+    wrist.fovy = 90.0
+    if add_task is not None:
+        add_task(spec)
+    return spec
+
+
+def _look_quat(forward, up) -> list[float]:
+    """Quaternion of a camera frame whose -z looks along ``forward`` with image-up ``up`` (in the parent)."""
+    f = np.asarray(forward, float) / np.linalg.norm(forward)
+    u = np.asarray(up, float) - np.dot(up, f) * f
+    u /= np.linalg.norm(u)
+    z = -f
+    x = np.cross(u, z)
+    R = np.stack([x, u, z], axis=1)
+    q = np.zeros(4)
+    mujoco.mju_mat2Quat(q, R.reshape(-1))
+    return q.tolist()
+
+
+class SimRobot:
+    """A compiled robot: ``reset(q)``, ``step(target_q)`` at the control rate, ``observation()``."""
+
+    joint_names = ROBOT_JOINTS
+    sensor_links = SENSOR_LINKS
+
+    def __init__(self, config: SimConfig | None = None, add_task: Callable[[mujoco.MjSpec], None] | None = None):
+        self.config = config or SimConfig()
+        self.spec = build_robot_spec(self.config, add_task)
+        self.model = self.spec.compile()
+        self.data = mujoco.MjData(self.model)
+        self._qadr = np.array([self.model.jnt_qposadr[self.model.joint(n).id] for n in self.joint_names])
+        self._vadr = np.array([self.model.jnt_dofadr[self.model.joint(n).id] for n in self.joint_names])
+        self._act = np.array([self.model.actuator(n).id for n in self.joint_names])
+        self.tactile = TactileReader(self.model, self.sensor_links, self.config.tactile)
+        self._renderer = None
+
+    @property
+    def q(self) -> np.ndarray:
+        return self.data.qpos[self._qadr].copy()
+
+    def reset(self, q: np.ndarray | None = None) -> None:
+        mujoco.mj_resetData(self.model, self.data)
+        q = np.zeros(len(self.joint_names)) if q is None else np.asarray(q, float)
+        self.data.qpos[self._qadr] = q
+        self.data.ctrl[self._act] = q
+        mujoco.mj_forward(self.model, self.data)
+
+    def step(self, target_q: np.ndarray) -> None:
+        """Holds ``target_q`` (rad, m; ``joint_names`` order, clipped to the joint ranges) for one control step."""
+        target_q = np.asarray(target_q, float)
+        if target_q.shape != (len(self.joint_names),):
+            raise ValueError(f"expected {len(self.joint_names)} joint targets in the order {list(self.joint_names)}, "
+                             f"got shape {target_q.shape}")  # fmt: skip
+        lo, hi = self.model.actuator_ctrlrange[self._act].T
+        self.data.ctrl[self._act] = np.clip(target_q, lo, hi)
+        mujoco.mj_step(self.model, self.data, nstep=self.config.substeps)
+
+    def observation(self, cameras: tuple[str, ...] = ("head", "wrist")) -> dict[str, np.ndarray]:
+        """The contract's keys: state (J,), each camera (H, W, 3) uint8, each tactile depth image (rows, cols)."""
+        obs = {"observation.state": self.q.astype(np.float32)}
+        for cam in cameras:
+            obs[f"observation.images.{cam}"] = self.render(cam)
+        depth = self.tactile.depth(self.data)  # (S, rows, cols)
+        for s, link in enumerate(self.sensor_links):
+            obs[f"observation.tactile_depth.{link.removesuffix('_tactile')}"] = depth[s]
+        return obs
+
+    def render(self, camera: str) -> np.ndarray:
+        if self._renderer is None:
+            H, W = self.config.camera_hw
+            self._renderer = mujoco.Renderer(self.model, H, W)
+        self._renderer.update_scene(self.data, camera)
+        return self._renderer.render()
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None

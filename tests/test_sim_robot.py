@@ -1,0 +1,69 @@
+"""The simulated robot: it builds from the packaged URDF, holds and tracks joint targets under position control,
+stays finite under random targets, reads zero touch in free space, and renders the contract's observations."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from sata.robot import ARM_JOINTS, ROBOT_JOINTS
+from sata.sim.robot import SimConfig, SimRobot
+
+
+@pytest.fixture(scope="module")
+def robot():
+    r = SimRobot(SimConfig(camera_hw=(32, 32)))
+    yield r
+    r.close()
+
+
+def test_timing_and_actuators(robot):
+    assert robot.model.opt.timestep == pytest.approx(1 / 480)
+    assert robot.model.nu == len(ROBOT_JOINTS) == 28
+    assert [robot.model.actuator(i).name for i in robot._act] == list(ROBOT_JOINTS)
+
+
+def test_holds_and_tracks_targets(robot):
+    robot.reset()
+    q0 = robot.q
+    for _ in range(30):  # one second
+        robot.step(q0)
+    assert np.abs(robot.q - q0).max() < 0.02  # rad or m
+    target = q0.copy()
+    for name, value in {"arm_x": 0.1, "arm_z": 0.05, "arm_yaw": 0.3, "index_mcp_flex": 0.5, "ring_pip": 0.6}.items():
+        target[ROBOT_JOINTS.index(name)] = value
+    for _ in range(45):
+        robot.step(target)
+    assert np.abs(robot.q - target).max() < 0.02
+
+
+def test_random_targets_stay_finite_and_bounded(robot):
+    robot.reset()
+    rng = np.random.default_rng(0)
+    lo, hi = robot.model.actuator_ctrlrange[robot._act].T
+    arm = [ROBOT_JOINTS.index(j) for j in ARM_JOINTS]
+    for _ in range(200):
+        target = rng.uniform(lo, hi)
+        target[arm] *= 0.3
+        robot.step(target)
+        assert np.isfinite(robot.data.qpos).all()
+    assert np.abs(robot.data.qvel).max() < 100.0
+
+
+def test_observation_follows_the_contract(robot):
+    robot.reset()
+    robot.step(robot.q)
+    obs = robot.observation()
+    assert obs["observation.state"].shape == (28,) and obs["observation.state"].dtype == np.float32
+    for cam in ("head", "wrist"):
+        img = obs[f"observation.images.{cam}"]
+        assert img.shape == (32, 32, 3) and img.dtype == np.uint8 and img.std() > 0  # something is in view
+    for finger in ("thumb", "index", "middle", "ring", "little"):
+        depth = obs[f"observation.tactile_depth.{finger}"]
+        assert depth.shape == (16, 16)
+        assert np.count_nonzero(depth) == 0  # nothing touches in free space
+
+
+def test_wrong_action_width_is_named(robot):
+    with pytest.raises(ValueError, match=r"expected 28 joint targets in the order \['arm_x'"):
+        robot.step(np.zeros(22))
