@@ -28,7 +28,7 @@ def test_hand_prints_poses_that_agree_with_mujoco(capsys):
     m = re.search(r"max position error (\S+) m, max rotation error (\S+) rad", out)
     assert m and float(m.group(1)) < 1e-9 and float(m.group(2)) < 1e-9
     gaps = [float(g) for g in re.findall(r"pads? centres (\S+) mm apart", out)]
-    assert len(gaps) == 2 and all(g < 1.0 for g in gaps)
+    assert len(gaps) == 2 and all(g < 3.0 for g in gaps)
 
 
 def test_hand_with_a_user_urdf(capsys, tmp_path):

@@ -131,6 +131,6 @@ def test_pinch_pose_brings_thumb_and_index_pads_face_to_face():
     T = mj_hand_poses("right", q, ["thumb_tactile", "index_tactile"])[0]
     gap_m = np.linalg.norm(T[0, :3, 3] - T[1, :3, 3])
     angle_from_opposite = np.degrees(np.arccos(-T[0, :3, 2] @ T[1, :3, 2]))
-    assert gap_m < 1e-3 and angle_from_opposite < 10.0
+    assert gap_m < 3e-3 and angle_from_opposite < 20.0
     lo_hi = {j.name: (j.lower, j.upper) for j in read_urdf_tree(hand_urdf_path()).joints}
     assert all(lo_hi[j][0] <= v <= lo_hi[j][1] for j, v in PINCH_POSE.items())

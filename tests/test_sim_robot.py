@@ -67,3 +67,26 @@ def test_observation_follows_the_contract(robot):
 def test_wrong_action_width_is_named(robot):
     with pytest.raises(ValueError, match=r"expected 28 joint targets in the order \['arm_x'"):
         robot.step(np.zeros(22))
+
+
+def test_pinch_pose_touches_only_thumb_and_index_tips(robot):
+    """At PINCH_POSE (MuJoCo's contacts of the compiled robot): only the thumb's tip touches the index's tip.
+
+    The pads meet with their normals 17.7 deg apart, so their edges overlap by about 2 mm (a squeeze target);
+    any other touching pair is shallow. The first, pad-only design put the thumb 5.4 mm into the index finger.
+    """
+    from sata.robot import PINCH_POSE
+
+    q = np.zeros(len(ROBOT_JOINTS))
+    for name, value in PINCH_POSE.items():
+        q[ROBOT_JOINTS.index(name)] = value
+    robot.reset(q)
+    thumb_tip, index_tip = {"thumb_tactile", "thumb_distal"}, {"index_tactile", "index_distal", "index_middle"}
+    pads_touch = False
+    for c in robot.data.contact[: robot.data.ncon]:
+        a, b = (robot.model.body(robot.model.geom_bodyid[g]).name for g in (c.geom1, c.geom2))
+        assert {a, b} & thumb_tip and {a, b} & index_tip, f"unexpected contact {a} - {b}"
+        pads = {a, b} == {"thumb_tactile", "index_tactile"}
+        pads_touch |= pads
+        assert -c.dist < (0.0025 if pads else 0.0005), f"{a} - {b} interpenetrate by {-c.dist * 1e3:.2f} mm"
+    assert pads_touch

@@ -59,15 +59,15 @@ def bimanual_urdf_path() -> Path:
     return _asset("sata_bimanual.urdf")
 
 
-# A thumb-index precision pinch of the right (or left) hand: the two pads face each other, about
-# 0.4 mm apart with normals 6 deg from opposite (found by optimising the pads' relative pose through
-# SensorKinematics; ``sata hand --pose pinch`` prints the figures). The other fingers rest half curled.
-# A starting point for grasps in the simulator, in rad.
+# A thumb-index precision pinch of the right (or left) hand: the pads face each other and touch (centres
+# 2.35 mm apart, normals 17.7 deg from opposite, so their edges overlap about 2 mm: a squeeze target), and only
+# the thumb's and the index's tips are in contact; the middle, ring and little fingers are straight and spread. Designed by scripts/design_pinch_pose.py (pads' relative pose and
+# capsule clearances through SensorKinematics); tests check it in MuJoCo. A starting point for grasps, in rad.
 PINCH_POSE: dict[str, float] = {
-    "thumb_cmc_abd": 0.455, "thumb_cmc_flex": 0.075, "thumb_cmc_rot": -0.059, "thumb_mcp": -0.044,
-    "thumb_ip": -0.021, "index_mcp_abd": 0.064, "index_mcp_flex": 0.464, "index_pip": 1.423,
-    "index_dip": 1.162, "middle_mcp_abd": 0.007, "middle_mcp_flex": 0.633, "middle_pip": 0.822,
-    "middle_dip": 0.806, "ring_mcp_abd": -0.049, "ring_mcp_flex": 0.467, "ring_pip": 0.825,
-    "ring_dip": 0.679, "little_cmc": 0.173, "little_mcp_abd": 0.044, "little_mcp_flex": 0.669,
-    "little_pip": 0.909, "little_dip": 0.713,
+    "thumb_cmc_abd": 0.471, "thumb_cmc_flex": 0.228, "thumb_cmc_rot": -0.300, "thumb_mcp": -0.187,
+    "thumb_ip": -0.150, "index_mcp_abd": 0.205, "index_mcp_flex": 0.447, "index_pip": 1.302,
+    "index_dip": 1.017, "middle_mcp_abd": 0.150, "middle_mcp_flex": 0.000, "middle_pip": 0.000,
+    "middle_dip": 0.000, "ring_mcp_abd": 0.250, "ring_mcp_flex": 0.000, "ring_pip": 0.000,
+    "ring_dip": 0.000, "little_cmc": 0.000, "little_mcp_abd": 0.350, "little_mcp_flex": 0.000,
+    "little_pip": 0.000, "little_dip": 0.000,
 }  # fmt: skip
