@@ -60,7 +60,7 @@ def bimanual_urdf_path() -> Path:
 
 
 # A thumb-index precision pinch of the right (or left) hand: the pads face each other and touch (centres
-# 2.35 mm apart, normals 17.7 deg from opposite, so their edges overlap about 2 mm: a squeeze target), and only
+# 2.37 mm apart, normals 17.7 deg from opposite, so their edges overlap about 2 mm: a squeeze target), and only
 # the thumb's and the index's tips are in contact; the middle, ring and little fingers are straight and spread. Designed by scripts/design_pinch_pose.py (pads' relative pose and
 # capsule clearances through SensorKinematics); tests check it in MuJoCo. A starting point for grasps, in rad.
 PINCH_POSE: dict[str, float] = {
