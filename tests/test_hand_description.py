@@ -134,3 +134,16 @@ def test_pinch_pose_brings_thumb_and_index_pads_face_to_face():
     assert gap_m < 3e-3 and angle_from_opposite < 20.0
     lo_hi = {j.name: (j.lower, j.upper) for j in read_urdf_tree(hand_urdf_path()).joints}
     assert all(lo_hi[j][0] <= v <= lo_hi[j][1] for j, v in PINCH_POSE.items())
+
+
+def test_segment_distance_hand_computed():
+    from sata.robot.pinch import _segment_distance
+
+    p = torch.tensor
+    # Skew segments: x-axis segment at z=0 and a y-direction segment at x=0.5, z=1 -> distance 1.
+    d = _segment_distance(p([[0.0, 0, 0]]), p([[1.0, 0, 0]]), p([[0.5, -1, 1]]), p([[0.5, 1, 1]]))
+    torch.testing.assert_close(d, p([1.0]))
+    # Parallel, end to end along x with a 2-unit gap between the ends; and crossing segments: 0.
+    d = _segment_distance(p([[0.0, 0, 0], [0.0, 0, 0]]), p([[1.0, 0, 0], [2.0, 0, 0]]),
+                          p([[3.0, 0, 0], [1.0, -1, 0]]), p([[4.0, 0, 0], [1.0, 1, 0]]))  # fmt: skip
+    torch.testing.assert_close(d, p([2.0, 0.0]))

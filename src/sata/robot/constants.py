@@ -61,8 +61,9 @@ def bimanual_urdf_path() -> Path:
 
 # A thumb-index precision pinch of the right (or left) hand: the pads face each other and touch (centres
 # 2.37 mm apart, normals 17.7 deg from opposite, so their edges overlap about 2 mm: a squeeze target), and only
-# the thumb's and the index's tips are in contact; the middle, ring and little fingers are straight and spread. Designed by scripts/design_pinch_pose.py (pads' relative pose and
-# capsule clearances through SensorKinematics); tests check it in MuJoCo. A starting point for grasps, in rad.
+# the thumb's and the index's tips are in contact; the middle, ring and little fingers are straight and spread.
+# Designed by sata.robot.pinch.design_pinch(0.0) (scripts/design_pinch_pose.py); tests check it in MuJoCo.
+# A starting point for grasps, in rad.
 PINCH_POSE: dict[str, float] = {
     "thumb_cmc_abd": 0.471, "thumb_cmc_flex": 0.228, "thumb_cmc_rot": -0.300, "thumb_mcp": -0.187,
     "thumb_ip": -0.150, "index_mcp_abd": 0.205, "index_mcp_flex": 0.447, "index_pip": 1.302,
