@@ -24,8 +24,8 @@ OTHER_FINGERS = {"middle_mcp_flex": 0.0, "middle_pip": 0.0, "middle_dip": 0.0, "
 CLEARANCE_M = 0.001  # between capsules of different fingers
 
 
-def _segments():
-    fingers = {f.name: f for f in HandSpec().fingers}
+def _segments(hand: HandSpec | None = None):
+    fingers = {f.name: f for f in (hand or HandSpec()).fingers}
     out = []
     for name in ("thumb", "index", "middle"):
         f = fingers[name]
@@ -47,11 +47,15 @@ def _segment_distance(p1, q1, p2, q2):
     return ((p1 + d1 * s[:, None]) - (p2 + d2 * t[:, None])).norm(dim=-1)
 
 
-def design_pinch(gap_m: float = 0.0, seeds: int = 12, iterations: int = 500) -> tuple[dict[str, float], dict]:
-    """Hand joint angles (rad) of a pinch with the pad surfaces ``gap_m`` apart, and its figures."""
-    segs = _segments()
+def design_pinch(
+    gap_m: float = 0.0, seeds: int = 12, iterations: int = 500, urdf_path=None, hand: HandSpec | None = None
+) -> tuple[dict[str, float], dict]:
+    """Hand joint angles (rad) of a pinch with the pad surfaces ``gap_m`` apart, and its figures.
+
+    ``urdf_path`` / ``hand``: another hand description to design for (the packaged right hand by default)."""
+    segs = _segments(hand)
     links = ["thumb_tactile", "index_tactile"] + [s[0] for s in segs]
-    kin = SensorKinematics.from_urdf(hand_urdf_path(), HAND_JOINTS, "palm", links, dtype=torch.float64)
+    kin = SensorKinematics.from_urdf(urdf_path or hand_urdf_path(), HAND_JOINTS, "palm", links, dtype=torch.float64)
     lo, hi = kin.joint_limits()
     pairs = [(i, j) for i, j in itertools.combinations(range(len(segs)), 2) if segs[i][3] != segs[j][3]]
     ia, ib = torch.tensor([p[0] for p in pairs]) + 2, torch.tensor([p[1] for p in pairs]) + 2
