@@ -147,3 +147,13 @@ def test_segment_distance_hand_computed():
     d = _segment_distance(p([[0.0, 0, 0], [0.0, 0, 0]]), p([[1.0, 0, 0], [2.0, 0, 0]]),
                           p([[3.0, 0, 0], [1.0, -1, 0]]), p([[4.0, 0, 0], [1.0, 1, 0]]))  # fmt: skip
     torch.testing.assert_close(d, p([2.0, 0.0]))
+
+
+def test_robot_names_of_each_configuration():
+    from sata.robot import robot_names
+
+    right, bi = robot_names("right"), robot_names("bimanual")
+    assert right.joints == ROBOT_JOINTS and right.sensors == SENSOR_LINKS and set(right.bases) == {"palm"}
+    assert len(bi.joints) == 56 and bi.sensors[0] == "left_thumb_tactile" and bi.bases[-1] == "right_palm"
+    with pytest.raises(ValueError, match=r"unknown robot configuration 'tri'; known: 'right', 'left', 'bimanual'"):
+        robot_names("tri")

@@ -21,7 +21,7 @@ from sata.robot import (
     SENSOR_LINKS,
     bimanual_urdf_path,
     hand_urdf_path,
-    prefixed,
+    robot_names,
 )
 from sata.robot.mujoco_reference import load_mujoco_model, mujoco_sensor_poses, rotation_error_rad
 from sata_test_utils import random_q
@@ -58,11 +58,10 @@ def test_packaged_hand_matches_mujoco(side, backend):
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_bimanual_ten_sensors_each_on_its_own_palm_match_mujoco(backend):
     urdf = bimanual_urdf_path()
-    sides = ("left_", "right_")
-    joints = [j for p in sides for j in prefixed(ROBOT_JOINTS, p)]
-    sensors = [s for p in sides for s in prefixed(SENSOR_LINKS, p)]
-    bases = [p + HAND_BASE_LINK for p in sides for _ in SENSOR_LINKS]
-    kin = SensorKinematics.from_urdf(urdf, joints, bases, sensors, dtype=torch.float64, backend=backend)
+    names = robot_names("bimanual")
+    kin = SensorKinematics.from_urdf(
+        urdf, names.joints, names.bases, names.sensors, dtype=torch.float64, backend=backend
+    )
     assert kin.num_sensors == 10
     assert_matches_mujoco(kin, urdf, random_q(kin, N_CONFIGS, seed=2))
 

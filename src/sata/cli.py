@@ -48,13 +48,10 @@ def _run_hand(args: argparse.Namespace) -> int:
     from sata.kinematics import SensorKinematics, pose_features, read_urdf_tree
     from sata.robot import (
         ARM_JOINTS,
-        HAND_BASE_LINK,
         PINCH_POSE,
-        ROBOT_JOINTS,
-        SENSOR_LINKS,
         bimanual_urdf_path,
         hand_urdf_path,
-        prefixed,
+        robot_names,
     )
     from sata.robot.mujoco_reference import load_mujoco_model, mujoco_sensor_poses, rotation_error_rad
 
@@ -69,9 +66,8 @@ def _run_hand(args: argparse.Namespace) -> int:
     else:
         prefixes = ["left_", "right_"] if args.side == "bimanual" else [""]
         path = bimanual_urdf_path() if args.side == "bimanual" else hand_urdf_path(args.side)
-        joints = [j for p in prefixes for j in prefixed(ROBOT_JOINTS, p)]
-        sensors = [s for p in prefixes for s in prefixed(SENSOR_LINKS, p)]
-        base = [p + HAND_BASE_LINK for p in prefixes for _ in SENSOR_LINKS]
+        names = robot_names(args.side)
+        joints, sensors, base = list(names.joints), list(names.sensors), list(names.bases)
     kin = SensorKinematics.from_urdf(path, joints, base, sensors, dtype=torch.float64)
     lo, hi = (t.numpy() for t in kin.joint_limits())
     lo, hi = np.maximum(lo, -math.pi), np.minimum(hi, math.pi)  # continuous joints: one turn

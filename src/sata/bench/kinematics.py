@@ -14,16 +14,13 @@ from sata.bench.timing import environment, time_ms
 from sata.kinematics import SensorKinematics, pose_features
 from sata.kinematics.sensor_kinematics import BACKENDS
 from sata.nn import FourierPoseEncoding
-from sata.robot import HAND_BASE_LINK, ROBOT_JOINTS, SENSOR_LINKS, bimanual_urdf_path, prefixed
+from sata.robot import bimanual_urdf_path, robot_names
 
 
 def bimanual_kinematics(backend: str = "paths") -> SensorKinematics:
     """Both arms' joints in q, the ten fingertip sensors, each anchored to its own palm."""
-    sides = ("left_", "right_")
-    joints = [j for p in sides for j in prefixed(ROBOT_JOINTS, p)]
-    sensors = [s for p in sides for s in prefixed(SENSOR_LINKS, p)]
-    bases = [p + HAND_BASE_LINK for p in sides for _ in SENSOR_LINKS]
-    return SensorKinematics.from_urdf(bimanual_urdf_path(), joints, bases, sensors, backend=backend)
+    names = robot_names("bimanual")
+    return SensorKinematics.from_urdf(bimanual_urdf_path(), names.joints, names.bases, names.sensors, backend=backend)
 
 
 def run(

@@ -14,7 +14,7 @@ from lerobot.configs.types import FeatureType, PolicyFeature
 
 from sata.bench.timing import environment, time_ms
 from sata.policies.sata import METHODS, SIZES, SataConfig, SataPolicy
-from sata.robot import FINGERS, ROBOT_JOINTS, prefixed
+from sata.robot import robot_names
 
 # Inputs per size preset: (cameras, camera H x W, tactile sensors, tactile H x W).
 INPUTS = {
@@ -28,11 +28,11 @@ INPUTS = {
 def _features(size: str) -> tuple[dict[str, PolicyFeature], dict[str, PolicyFeature], dict]:
     spec = INPUTS[size]
     if spec["bimanual"]:
-        joints = prefixed(ROBOT_JOINTS, "left_") + prefixed(ROBOT_JOINTS, "right_")
-        tactile = [f"{side}_{f}" for side in ("left", "right") for f in FINGERS]
-        urdf = "sata:bimanual"
+        names, urdf = robot_names("bimanual"), "sata:bimanual"
     else:
-        joints, tactile, urdf = ROBOT_JOINTS, list(FINGERS), "sata:right"
+        names, urdf = robot_names("right"), "sata:right"
+    joints = names.joints
+    tactile = [s.removesuffix("_tactile") for s in names.sensors]  # image key tactile_<name> -> link <name>_tactile
     J = len(joints)
     inputs = {"observation.state": PolicyFeature(FeatureType.STATE, (J,))}
     for cam in spec["cameras"]:

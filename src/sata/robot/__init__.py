@@ -16,6 +16,7 @@ from sata.robot.constants import (
     bimanual_urdf_path,
     hand_urdf_path,
     prefixed,
+    robot_names,
 )
 
 __all__ = [
@@ -29,4 +30,5 @@ __all__ = [
     "bimanual_urdf_path",
     "hand_urdf_path",
     "prefixed",
+    "robot_names",
 ]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 
@@ -72,3 +73,27 @@ PINCH_POSE: dict[str, float] = {
     "ring_dip": 0.000, "little_cmc": 0.000, "little_mcp_abd": 0.350, "little_mcp_flex": 0.000,
     "little_pip": 0.000, "little_dip": 0.000,
 }  # fmt: skip
+
+
+@dataclass(frozen=True)
+class RobotNames:
+    """The names a configuration of the packaged robot is driven by."""
+
+    joints: tuple[str, ...]  # the order of observation.state and of the action
+    sensors: tuple[str, ...]  # tactile sensor links
+    bases: tuple[str, ...]  # each sensor's hand frame
+
+
+def robot_names(configuration: str = "right") -> RobotNames:
+    """'right' / 'left' (one arm + hand) or 'bimanual' (left_ then right_, ten sensors each on its own palm)."""
+    if configuration in ("right", "left"):
+        prefixes = ("",)
+    elif configuration == "bimanual":
+        prefixes = ("left_", "right_")
+    else:
+        raise ValueError(f"unknown robot configuration {configuration!r}; known: 'right', 'left', 'bimanual'")
+    return RobotNames(
+        joints=tuple(j for p in prefixes for j in prefixed(ROBOT_JOINTS, p)),
+        sensors=tuple(s for p in prefixes for s in prefixed(SENSOR_LINKS, p)),
+        bases=tuple(p + HAND_BASE_LINK for p in prefixes for _ in SENSOR_LINKS),
+    )

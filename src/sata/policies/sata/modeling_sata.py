@@ -31,7 +31,7 @@ from torchvision.ops.misc import FrozenBatchNorm2d
 from sata.kinematics import SensorKinematics, pose_feature_dim, pose_features
 from sata.nn import FiLM, FourierPoseEncoding
 from sata.policies.sata.configuration_sata import SataConfig
-from sata.robot import ROBOT_JOINTS, bimanual_urdf_path, hand_urdf_path, prefixed
+from sata.robot import bimanual_urdf_path, hand_urdf_path, robot_names
 
 # --------------------------------------------------------------------------------------------------
 # The hand
@@ -49,10 +49,8 @@ def resolve_urdf(urdf: str) -> str:
 def default_joint_names(config: SataConfig) -> list[str]:
     if config.joint_names:
         return list(config.joint_names)
-    if config.urdf == "sata:bimanual":
-        return list(prefixed(ROBOT_JOINTS, "left_") + prefixed(ROBOT_JOINTS, "right_"))
     if config.urdf.startswith("sata:"):
-        return list(ROBOT_JOINTS)
+        return list(robot_names(config.urdf.removeprefix("sata:")).joints)
     raise ValueError(f"joint_names is empty: list the order of observation.state for {config.urdf}")
 
 
