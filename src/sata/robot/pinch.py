@@ -48,11 +48,17 @@ def _segment_distance(p1, q1, p2, q2):
 
 
 def design_pinch(
-    gap_m: float = 0.0, seeds: int = 12, iterations: int = 500, urdf_path=None, hand: HandSpec | None = None
+    gap_m: float = 0.0,
+    seeds: int = 12,
+    iterations: int = 500,
+    urdf_path=None,
+    hand: HandSpec | None = None,
+    limit_weight: float = 0.1,
 ) -> tuple[dict[str, float], dict]:
     """Hand joint angles (rad) of a pinch with the pad surfaces ``gap_m`` apart, and its figures.
 
-    ``urdf_path`` / ``hand``: another hand description to design for (the packaged right hand by default)."""
+    ``urdf_path`` / ``hand``: another hand description to design for (the packaged right hand by default).
+    ``limit_weight``: weight of the barrier that keeps joints inside about 90% of their ranges."""
     segs = _segments(hand)
     links = ["thumb_tactile", "index_tactile"] + [s[0] for s in segs]
     kin = SensorKinematics.from_urdf(urdf_path or hand_urdf_path(), HAND_JOINTS, "palm", links, dtype=torch.float64)
@@ -84,7 +90,7 @@ def design_pinch(
             gaps = _segment_distance(a0, a1, b0, b1) - radii
             penalty = (torch.relu(need - gaps) ** 2).sum()
             limits = (((u - 0.5) / 0.4) ** 8).sum()  # stay off the joint limits
-            loss = pads + penalty / 1e-6 + 0.1 * limits
+            loss = pads + penalty / 1e-6 + limit_weight * limits
             opt.zero_grad()
             loss.backward()
             opt.step()
