@@ -139,6 +139,6 @@ def invert_transform(T: Tensor) -> Tensor:
     R_inv = T[..., :3, :3].transpose(-1, -2)
     t_inv = -(R_inv @ T[..., :3, 3:4])  # (..., 3, 1)
     top = torch.cat([R_inv, t_inv], dim=-1)  # (..., 3, 4)
-    bottom = T[..., 3:4, :].detach().clone().zero_()
+    bottom = torch.zeros_like(T[..., 3:4, :])
     bottom[..., 3] = 1.0
     return torch.cat([top, bottom], dim=-2)  # (..., 4, 4)

@@ -52,9 +52,10 @@ PAD_CONTACT = {
 }
 
 
-def _quat(rpy) -> list[float]:
+def _mat_quat(R: np.ndarray) -> list[float]:
+    """3x3 rotation -> MuJoCo quaternion (w, x, y, z)."""
     q = np.zeros(4)
-    mujoco.mju_mat2Quat(q, rpy_to_matrix(rpy).reshape(-1))
+    mujoco.mju_mat2Quat(q, np.asarray(R, float).reshape(-1))
     return q.tolist()
 
 
@@ -76,7 +77,7 @@ def build_robot_spec(config: SimConfig, add_task: Callable[[mujoco.MjSpec], None
 
     base = spec.body("base")
     base.pos = list(config.base_pos_m)
-    base.quat = _quat(config.base_rpy)
+    base.quat = _mat_quat(rpy_to_matrix(config.base_rpy))
     for body in spec.bodies:
         if body.name != "world":
             body.gravcomp = 1.0  # the servos hold positions; gravity acts on the objects only
@@ -143,10 +144,7 @@ def _look_quat(forward, up) -> list[float]:
     u /= np.linalg.norm(u)
     z = -f
     x = np.cross(u, z)
-    R = np.stack([x, u, z], axis=1)
-    q = np.zeros(4)
-    mujoco.mju_mat2Quat(q, R.reshape(-1))
-    return q.tolist()
+    return _mat_quat(np.stack([x, u, z], axis=1))
 
 
 class SimRobot:
