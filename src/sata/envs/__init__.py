@@ -1,0 +1,39 @@
+"""The simulated tasks (gymnasium environments) and their scripted experts.
+
+``sata.envs.make("usb_insert")`` builds one; they are also registered with gymnasium as ``sata/<task>-v0``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import gymnasium as gym
+
+from sata.envs.base import SataEnv, TaskConfig, TaskEvents
+
+
+def _usb():
+    from sata.envs.usb_insert import UsbInsertEnv
+
+    return UsbInsertEnv
+
+
+REGISTRY: dict[str, Callable[[], type[SataEnv]]] = {"usb_insert": _usb}
+TASKS: tuple[str, ...] = tuple(REGISTRY)
+
+
+def task_class(task: str) -> type[SataEnv]:
+    if task not in REGISTRY:
+        raise ValueError(f"unknown task {task!r}; known tasks: {', '.join(TASKS)}")
+    return REGISTRY[task]()
+
+
+def make(task: str, **overrides) -> SataEnv:
+    """A task environment; ``overrides`` replace fields of the task's config (e.g. ``episode_s=5``)."""
+    return task_class(task)(**overrides)
+
+
+for _name in TASKS:
+    gym.register(id=f"sata/{_name}-v0", entry_point=lambda _n=_name, **kw: make(_n, **kw))
+
+__all__ = ["REGISTRY", "TASKS", "SataEnv", "TaskConfig", "TaskEvents", "make", "task_class"]

@@ -1,0 +1,264 @@
+"""The common part of the simulated tasks: a gymnasium environment around ``SimRobot`` with the observation
+and action contract of README.md, per-episode randomisation of the arm's base, the time limit, and the paper's
+episode metrics (success, first-contact success, completion time).
+
+A task subclasses ``SataEnv`` and provides: ``add_objects(spec)`` (its bodies, before the model compiles),
+``reset_task(rng)`` (places the robot and objects, acquires the grasp), ``evaluate()`` (one ``TaskEvents`` per
+control step) and ``make_expert(blind)``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from dataclasses import dataclass, field
+from typing import Any, ClassVar
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+
+import sata
+from sata.envs.arm import arm_q_for_palm, palm_in_world
+from sata.robot import ARM_JOINTS, FINGERS, HAND_BASE_LINK, ROBOT_JOINTS, SENSOR_LINKS, hand_urdf_path
+from sata.sim.robot import SimConfig, SimRobot
+
+
+@dataclass(frozen=True)
+class TaskConfig:
+    """What every task randomises and how long it runs; tasks extend it with their own fields."""
+
+    sim: SimConfig = field(default_factory=SimConfig)
+    episode_s: float = 8.0  # time limit (s): the episode is truncated after episode_s * control_hz steps
+    cameras: tuple[str, ...] = ("head", "wrist")
+    # The arm's base is placed at the nominal pose plus a uniform offset (m) and yaw (rad), per episode, so
+    # that world-frame and hand-frame poses differ between episodes (the world-frame ablation needs this).
+    base_pos_m: tuple[float, float, float] = (0.0, 0.0, 0.35)
+    base_offset_m: tuple[float, float, float] = (0.05, 0.05, 0.03)  # half-widths of the uniform offset
+    base_yaw_rad: float = 0.5  # half-width of the uniform yaw
+    # First-contact success: after the first contact, the task's progress (m) may not fall back by more
+    # than this (backing off to re-approach). Contact itself may flicker while an object slides along a wall.
+    backoff_m: float = 0.002
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+@dataclass
+class TaskEvents:
+    """What a task reports after each control step."""
+
+    success: bool  # the goal is reached (the episode ends)
+    failure: str | None = None  # the name of a failure event (the episode ends), e.g. "dropped"
+    contact: bool = False  # the held object (or the thumb) touches the target this step
+    progress_m: float = 0.0  # task progress along the approach (m), larger is further; for first contact
+
+
+def _quat(R: np.ndarray) -> np.ndarray:
+    q = np.zeros(4)
+    mujoco.mju_mat2Quat(q, np.asarray(R, float).reshape(-1))
+    return q
+
+
+def body_pose(data: mujoco.MjData, body: str) -> np.ndarray:
+    """(4, 4) pose of a body in the world frame."""
+    b = data.body(body)
+    T = np.eye(4)
+    T[:3, :3] = b.xmat.reshape(3, 3)
+    T[:3, 3] = b.xpos
+    return T
+
+
+class SataEnv(gym.Env):
+    """A SaTA task. Observations follow the README contract; the action is the target joint positions."""
+
+    metadata: ClassVar[dict] = {"render_modes": ["rgb_array"], "render_fps": 30}
+    name = "base"
+    task_description = ""
+    config_class = TaskConfig
+
+    def __init__(self, config: TaskConfig | None = None, render_mode: str | None = "rgb_array", **overrides):
+        config = config or self.config_class()
+        if overrides:
+            known = [f.name for f in dataclasses.fields(config)]
+            unknown = sorted(set(overrides) - set(known))
+            if unknown:
+                raise TypeError(f"unknown {type(config).__name__} fields {unknown}; known: {', '.join(known)}")
+            config = dataclasses.replace(config, **overrides)
+        self.config = config
+        self.render_mode = render_mode
+        self.robot = SimRobot(config.sim, add_task=self.add_objects)
+        self.model, self.data = self.robot.model, self.robot.data
+        self.fps = round(config.sim.control_hz)
+        self.dt_s = 1.0 / config.sim.control_hz
+        self.max_steps = round(config.episode_s * config.sim.control_hz)
+        self.joint_names = ROBOT_JOINTS
+        self.sensor_links = SENSOR_LINKS
+        self._base_body = self.model.body("base").id
+        lo, hi = self.model.jnt_range[[self.model.joint(n).id for n in ROBOT_JOINTS]].T
+        self.joint_low, self.joint_high = lo.astype(np.float32), hi.astype(np.float32)
+        self.action_space = gym.spaces.Box(self.joint_low, self.joint_high, dtype=np.float32)
+        H, W = config.sim.camera_hw
+        R, C = config.sim.tactile.rows, config.sim.tactile.cols
+        spaces = {"observation.state": gym.spaces.Box(self.joint_low, self.joint_high, dtype=np.float32)}
+        for cam in config.cameras:
+            spaces[f"observation.images.{cam}"] = gym.spaces.Box(0, 255, (H, W, 3), dtype=np.uint8)
+        for f in FINGERS:
+            spaces[f"observation.images.tactile_{f}"] = gym.spaces.Box(0, 255, (R, C, 3), dtype=np.uint8)
+        self.observation_space = gym.spaces.Dict(spaces)
+        self.T_world_base = np.eye(4)
+        self._step = 0
+
+    # ---- what a task provides ------------------------------------------------------------------------
+    def add_objects(self, spec: mujoco.MjSpec) -> None:
+        """Adds the task's bodies to the robot's spec before it compiles."""
+
+    def reset_task(self, rng: np.random.Generator) -> None:
+        """Places the robot and the objects for a new episode (the base is already placed)."""
+        raise NotImplementedError
+
+    def evaluate(self) -> TaskEvents:
+        raise NotImplementedError
+
+    def make_expert(self, blind: bool = False):
+        raise NotImplementedError
+
+    def task_state(self) -> dict[str, Any]:
+        """Privileged, JSON-serialisable facts of the episode (the sampled randomisation)."""
+        return {}
+
+    # ---- gymnasium -----------------------------------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        self.episode_seed = seed
+        rng = self.np_random
+        c = self.config
+        pos = np.asarray(c.base_pos_m) + rng.uniform(-1, 1, 3) * np.asarray(c.base_offset_m)
+        yaw = rng.uniform(-c.base_yaw_rad, c.base_yaw_rad)
+        self.T_world_base = np.eye(4)
+        self.T_world_base[:3, :3] = [[math.cos(yaw), -math.sin(yaw), 0], [math.sin(yaw), math.cos(yaw), 0], [0, 0, 1]]
+        self.T_world_base[:3, 3] = pos
+        self.model.body_pos[self._base_body] = pos
+        self.model.body_quat[self._base_body] = _quat(self.T_world_base[:3, :3])
+        self.robot.reset()
+        self.reset_task(rng)
+        self._step = 0
+        self._first_contact_step: int | None = None
+        self._best_progress = -math.inf
+        self._backed_off = False
+        self._success_step: int | None = None
+        self._end_event: str | None = None
+        return self._observation(), self._info()
+
+    def step(self, action):
+        if self._end_event is not None:
+            raise RuntimeError(f"the episode has ended ({self._end_event}); call reset()")
+        action = np.asarray(action, dtype=float)
+        if action.shape != (len(ROBOT_JOINTS),) or not np.all(np.isfinite(action)):
+            raise ValueError(f"expected a finite action of shape ({len(ROBOT_JOINTS)},) (target joint positions in "
+                             f"the order {list(ROBOT_JOINTS)}), got shape {action.shape}")  # fmt: skip
+        self.robot.step(action)
+        self._step += 1
+        ev = self.evaluate()
+        self._track_first_contact(ev)
+        terminated = ev.success or ev.failure is not None
+        truncated = not terminated and self._step >= self.max_steps
+        if ev.success:
+            self._success_step, self._end_event = self._step, "success"
+        elif ev.failure is not None:
+            self._end_event = ev.failure
+        elif truncated:
+            self._end_event = "timeout"
+        return self._observation(), float(ev.success), terminated, truncated, self._info()
+
+    def _track_first_contact(self, ev: TaskEvents) -> None:
+        if ev.contact and self._first_contact_step is None:
+            self._first_contact_step = self._step
+        if self._first_contact_step is not None:
+            if ev.progress_m < self._best_progress - self.config.backoff_m:
+                self._backed_off = True
+            self._best_progress = max(self._best_progress, ev.progress_m)
+
+    def _info(self) -> dict[str, Any]:
+        success = self._success_step is not None
+        return {
+            "is_success": success,
+            "first_contact_success": success and self._first_contact_step is not None and not self._backed_off,
+            "completion_time_s": self._success_step * self.dt_s if success else math.nan,
+            "end_event": self._end_event,
+            "first_contact_time_s": None if self._first_contact_step is None else self._first_contact_step * self.dt_s,
+            "time_s": self._step * self.dt_s,
+        }
+
+    def _observation(self) -> dict[str, np.ndarray]:
+        obs = self.robot.observation(self.config.cameras)
+        for f in FINGERS:  # TEMPORARY until the tactile image lands: depth only, 1 mm -> 255
+            key = f"observation.images.tactile_{f}"
+            if key not in obs:
+                d = np.clip(obs[f"observation.tactile_depth.{f}"] / 1e-3 * 255, 0, 255).astype(np.uint8)
+                obs[key] = np.stack([d, np.full_like(d, 128), np.full_like(d, 128)], axis=-1)
+        return {k: obs[k] for k in self.observation_space}
+
+    def render(self):
+        return self.robot.render(self.config.cameras[0])
+
+    def close(self):
+        self.robot.close()
+
+    # ---- helpers for tasks and experts ---------------------------------------------------------------
+    def body_pose(self, body: str) -> np.ndarray:
+        return body_pose(self.data, body)
+
+    def palm_pose(self) -> np.ndarray:
+        return body_pose(self.data, HAND_BASE_LINK)
+
+    def arm_q_for_palm(self, T_world_palm: np.ndarray, q_near: np.ndarray | None = None) -> np.ndarray:
+        return arm_q_for_palm(T_world_palm, self.T_world_base, q_near)
+
+    def palm_for_arm_q(self, q_arm: np.ndarray) -> np.ndarray:
+        return palm_in_world(q_arm, self.T_world_base)
+
+    def set_robot_q(self, q: np.ndarray) -> None:
+        """Teleports the robot to ``q`` with the servos holding it (reset only)."""
+        self.data.qpos[self.robot._qadr] = q
+        self.data.qvel[self.robot._vadr] = 0.0
+        self.data.ctrl[self.robot._act] = q
+        mujoco.mj_forward(self.model, self.data)
+
+    def set_free_body(self, joint: str, T_world: np.ndarray) -> None:
+        adr = self.model.jnt_qposadr[self.model.joint(joint).id]
+        vadr = self.model.jnt_dofadr[self.model.joint(joint).id]
+        self.data.qpos[adr : adr + 3] = T_world[:3, 3]
+        self.data.qpos[adr + 3 : adr + 7] = _quat(T_world[:3, :3])
+        self.data.qvel[vadr : vadr + 6] = 0.0
+        mujoco.mj_forward(self.model, self.data)
+
+    def geoms_in_contact(self, geoms_a: set[int], geoms_b: set[int]) -> bool:
+        for k in range(self.data.ncon):
+            c = self.data.contact[k]
+            g1, g2 = c.geom1, c.geom2
+            if (g1 in geoms_a and g2 in geoms_b) or (g1 in geoms_b and g2 in geoms_a):
+                return True
+        return False
+
+    def body_geoms(self, body: str) -> set[int]:
+        b = self.model.body(body).id
+        return {g for g in range(self.model.ngeom) if self.model.geom_bodyid[g] == b and self.model.geom_contype[g]}
+
+    def dataset_metadata(self) -> dict[str, Any]:
+        """Everything a policy needs to anchor touch, and the task's config, for a dataset's metadata."""
+        return {
+            "task": self.name,
+            "task_description": self.task_description,
+            "sata_version": sata.__version__,
+            "urdf": "sata:right",
+            "urdf_text": hand_urdf_path("right").read_text(),
+            "joint_names": list(ROBOT_JOINTS),
+            "arm_joints": list(ARM_JOINTS),
+            "base_link": HAND_BASE_LINK,
+            "tactile_links": {f"observation.images.tactile_{f}": f"{f}_tactile" for f in FINGERS},
+            "camera_keys": [f"observation.images.{c}" for c in self.config.cameras],
+            "fps": self.fps,
+            "task_config": json.loads(json.dumps(self.config.to_dict(), default=list)),
+        }
