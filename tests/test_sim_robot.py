@@ -18,7 +18,8 @@ def robot():
 
 
 def test_timing_and_actuators(robot):
-    assert robot.model.opt.timestep == pytest.approx(1 / 480)
+    assert robot.model.opt.timestep == pytest.approx(1 / 510)  # 1.96 ms: "physics at 2 ms or finer"
+    assert robot.model.opt.timestep <= 0.002
     assert robot.model.nu == len(ROBOT_JOINTS) == 28
     assert [robot.model.actuator(i).name for i in robot._act] == list(ROBOT_JOINTS)
 

@@ -141,6 +141,11 @@ def _bench_arguments(p: argparse.ArgumentParser) -> None:
     k.add_argument("--budget-s", type=float, default=2.0, help="timing budget per row (seconds)")
     k.add_argument("--frames", nargs="+", choices=("hand", "world"), default=["hand", "world"])
 
+    sim = sub.add_parser("sim", help="control steps/s of every task: physics, tactile and both cameras, one core")
+    sim.add_argument("--json", help="write the results here (atomically)")
+    sim.add_argument("--tasks", nargs="+", default=None, help="default: all registered tasks")
+    sim.add_argument("--steps", type=int, default=300, help="timed control steps per task")
+
     pol = sub.add_parser("policy", help="params, training step and inference time of every method, and of LeRobot ACT")
     pol.add_argument("--preset", choices=("cpu", "paper"), default="cpu", help="size preset (and its inputs)")
     pol.add_argument("--json", help="write the results here (atomically)")
@@ -160,6 +165,19 @@ def _run_bench(args: argparse.Namespace) -> int:
             args.batches, args.backends or BACKENDS, args.threads, args.rotation, args.budget_s, args.frames
         )
         print(kinematics.format_table(result))
+        if args.json:
+            from sata.utils.io import atomic_write_json
+
+            print(f"wrote {atomic_write_json(args.json, result)}")
+        return 0
+    if args.bench == "sim":
+        from sata.bench import sim
+        from sata.envs import TASKS, task_class
+
+        for t in args.tasks or []:
+            task_class(t)  # an unknown name lists the known tasks
+        result = sim.run(args.tasks or list(TASKS), args.steps)
+        print(sim.format_table(result))
         if args.json:
             from sata.utils.io import atomic_write_json
 
@@ -211,11 +229,42 @@ def _run_urdf(args: argparse.Namespace) -> int:
     return 0
 
 
+# ------------------------------------------------------------------------------------------------
+# sata experts
+
+
+def _experts_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--task", required=True, help="a registered task (sata.envs.TASKS)")
+    p.add_argument("--episodes", type=int, default=100, help="episodes per expert, on collection seeds")
+    p.add_argument("--seed-start", type=int, default=0, help="first collection seed")
+    p.add_argument("--workers", type=int, default=1, help="processes (one environment each)")
+    p.add_argument("--json", help="write the rates and per-episode records here (atomically)")
+
+
+def _run_experts(args: argparse.Namespace) -> int:
+    from sata.envs import task_class
+    from sata.eval.experts import experts_report, format_report
+
+    task_class(args.task)  # an unknown name lists the known tasks
+    report = experts_report(args.task, args.episodes, workers=args.workers, seed_start=args.seed_start)
+    print(format_report(report))
+    if args.json:
+        from sata.utils.io import atomic_write_json
+
+        print(f"wrote {atomic_write_json(args.json, report)}")
+    return 0
+
+
 COMMANDS: dict[str, Command] = {
     "hand": Command(
         "load the hand and print every tactile sensor's pose, checked against MuJoCo", _hand_arguments, _run_hand
     ),
     "bench": Command("benchmarks that print a table and write JSON", _bench_arguments, _run_bench),
+    "experts": Command(
+        "run a task's scripted expert and its blind twin; success, first-contact and time",
+        _experts_arguments,
+        _run_experts,
+    ),
     "urdf": Command("write, check or print the packaged hand URDF files", _urdf_arguments, _run_urdf),
 }
 

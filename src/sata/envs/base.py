@@ -77,6 +77,7 @@ class SataEnv(gym.Env):
     name = "base"
     task_description = ""
     config_class = TaskConfig
+    grasped_body: str | None = None  # the body a grasp task holds between thumb and index from reset on
 
     def __init__(self, config: TaskConfig | None = None, render_mode: str | None = "rgb_array", **overrides):
         config = config or self.config_class()

@@ -53,6 +53,7 @@ class UsbInsertEnv(SataEnv):
     name = "usb_insert"
     task_description = "Insert the USB-C plug held between thumb and index into the port."
     config_class = UsbInsertConfig
+    grasped_body = "plug"
 
     def add_objects(self, spec: mujoco.MjSpec) -> None:
         c = self.config if hasattr(self, "config") else UsbInsertConfig()

@@ -24,7 +24,7 @@ class SimConfig:
     """The simulated robot (one arm + right hand)."""
 
     control_hz: float = 30.0
-    substeps: int = 16  # physics steps per control step: timestep = 1 / (30 * 16) s = 2.08 ms
+    substeps: int = 17  # physics steps per control step: timestep = 1 / (30 * 17) s = 1.96 ms
     tactile: TactilePadConfig = field(default_factory=TactilePadConfig)
     camera_hw: tuple[int, int] = (64, 64)  # (H, W) of every RGB camera
     # Where the arm's base sits in the world (m, rad); tasks randomise it per episode.
@@ -183,7 +183,14 @@ class SimRobot:
                              f"got shape {target_q.shape}")  # fmt: skip
         lo, hi = self.model.actuator_ctrlrange[self._act].T
         self.data.ctrl[self._act] = np.clip(target_q, lo, hi)
-        mujoco.mj_step(self.model, self.data, nstep=self.config.substeps)
+        # The tactile sensors cost about a quarter of a substep and are read once per control step.
+        opt = self.model.opt
+        opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_SENSOR
+        try:
+            mujoco.mj_step(self.model, self.data, nstep=self.config.substeps - 1)
+        finally:
+            opt.disableflags &= ~int(mujoco.mjtDisableBit.mjDSBL_SENSOR)
+        mujoco.mj_step(self.model, self.data)
 
     def observation(self, cameras: tuple[str, ...] = ("head", "wrist")) -> dict[str, np.ndarray]:
         """The contract's keys: state (J,), each camera (H, W, 3) uint8, each tactile depth image (rows, cols)."""

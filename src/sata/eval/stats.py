@@ -1,0 +1,51 @@
+"""Confidence intervals for the episode metrics: Wilson's score interval for rates (SR, FC), a t interval
+for mean completion time."""
+
+from __future__ import annotations
+
+import math
+import statistics
+
+from scipy import stats
+
+
+def wilson_interval(successes: int, n: int, confidence: float = 0.95) -> tuple[float, float]:
+    """Wilson score interval of a binomial rate; (nan, nan) for n = 0."""
+    if n == 0:
+        return (math.nan, math.nan)
+    z = stats.norm.ppf(0.5 + confidence / 2)
+    p = successes / n
+    denom = 1 + z * z / n
+    centre = (p + z * z / (2 * n)) / denom
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
+    return (max(0.0, centre - half), min(1.0, centre + half))
+
+
+def mean_interval(values: list[float], confidence: float = 0.95) -> tuple[float, float, float]:
+    """(mean, low, high) with Student's t interval; the interval is nan with fewer than two values."""
+    if not values:
+        return (math.nan, math.nan, math.nan)
+    mean = statistics.fmean(values)
+    if len(values) < 2:
+        return (mean, math.nan, math.nan)
+    half = stats.t.ppf(0.5 + confidence / 2, len(values) - 1) * statistics.stdev(values) / math.sqrt(len(values))
+    return (mean, mean - half, mean + half)
+
+
+def summarize(episodes: list[dict], confidence: float = 0.95) -> dict:
+    """SR, FC (rates with Wilson intervals) and completion time over successes (mean with a t interval)."""
+    n = len(episodes)
+    sr = sum(bool(e["is_success"]) for e in episodes)
+    fc = sum(bool(e["first_contact_success"]) for e in episodes)
+    times = [float(e["completion_time_s"]) for e in episodes if e["is_success"]]
+    t_mean, t_lo, t_hi = mean_interval(times, confidence)
+    return {
+        "episodes": n,
+        "success_rate": sr / n if n else math.nan,
+        "success_rate_ci": list(wilson_interval(sr, n, confidence)),
+        "first_contact_success_rate": fc / n if n else math.nan,
+        "first_contact_success_rate_ci": list(wilson_interval(fc, n, confidence)),
+        "completion_time_s": t_mean,
+        "completion_time_s_ci": [t_lo, t_hi],
+        "confidence": confidence,
+    }

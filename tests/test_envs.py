@@ -1,0 +1,143 @@
+"""Every registered task: it builds, resets with a seed, matches its declared observation spec, stays finite
+under zero and random actions, reads touch exactly where MuJoCo has pad contacts, replays a seed exactly, and
+its scripted expert succeeds; the arm's inverse kinematics agrees with MuJoCo's palm pose."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import sata  # noqa: F401  (MUJOCO_GL before mujoco)
+from sata.envs import TASKS, make
+from sata.robot import FINGERS, HAND_BASE_LINK
+
+# Seeds from the collection range on which each task's expert is expected to succeed (it succeeds on at least
+# 95% of seeds; these are the first seeds, not picked).
+EXPERT_SEEDS = (0, 1, 2)
+
+
+@pytest.fixture(scope="module", params=TASKS)
+def env(request):
+    e = make(request.param)
+    yield e
+    e.close()
+
+
+def _pad_in_contact(env) -> dict[str, bool]:
+    m, d = env.model, env.data
+    touching = {f: False for f in FINGERS}
+    for k in range(d.ncon):
+        c = d.contact[k]
+        for g in (c.geom1, c.geom2):
+            body = m.body(m.geom_bodyid[g]).name
+            if body.endswith("_tactile") and c.dist < 0:
+                touching[body.removesuffix("_tactile")] = True
+    return touching
+
+
+def test_spaces_and_observations(env):
+    obs, info = env.reset(seed=3)
+    assert set(obs) == set(env.observation_space.spaces)
+    for key, space in env.observation_space.spaces.items():
+        assert obs[key].shape == space.shape and obs[key].dtype == space.dtype, key
+    assert env.observation_space.contains(obs)
+    assert env.action_space.shape == (len(env.joint_names),)
+    for k in ("is_success", "first_contact_success", "completion_time_s", "end_event"):
+        assert k in info
+    meta = env.dataset_metadata()
+    assert meta["base_link"] == HAND_BASE_LINK and meta["joint_names"] == list(env.joint_names)
+    assert set(meta["tactile_links"]) == {k for k in obs if k.startswith("observation.images.tactile_")}
+
+
+def test_touch_is_read_exactly_where_pads_touch(env):
+    obs, _ = env.reset(seed=4)
+    expert = env.make_expert()
+    expert.reset()
+    seen_touch = set()
+    for step in range(40):
+        touching = _pad_in_contact(env)
+        for f in FINGERS:
+            depth = obs[f"observation.images.tactile_{f}"][..., 0]
+            # MuJoCo's own contact list is the reference: a pad reads depth iff it is in contact.
+            assert (depth.max() > 0) == touching[f], (step, f, touching, depth.max())
+            if touching[f]:
+                seen_touch.add(f)
+        obs, _, term, trunc, _ = env.step(expert.act(obs))
+        if term or trunc:
+            break
+    assert seen_touch, "no pad touched anything in 40 expert steps"
+
+
+def test_grasp_tasks_hold_their_object_by_the_pads(env):
+    if env.grasped_body is None:
+        pytest.skip(f"{env.name} starts without a grasp")
+    env.reset(seed=5)
+    touching = _pad_in_contact(env)
+    assert touching["thumb"] and touching["index"], touching
+    assert not (touching["ring"] or touching["little"]), touching
+
+
+@pytest.mark.parametrize("kind", ["zero", "random"])
+def test_zero_and_random_actions_stay_finite(env, kind):
+    env.reset(seed=6)
+    rng = np.random.default_rng(0)
+    for _ in range(150):
+        if kind == "zero":
+            a = np.zeros(env.action_space.shape, np.float32)
+        else:
+            a = rng.uniform(env.joint_low, env.joint_high).astype(np.float32)
+        _, _, term, trunc, _ = env.step(a)
+        assert np.all(np.isfinite(env.data.qpos)) and np.all(np.isfinite(env.data.qvel))
+        assert np.abs(env.data.qvel).max() < 500.0  # rad/s or m/s: nothing explodes
+        if term or trunc:
+            env.reset(seed=7)
+
+
+def test_same_seed_same_episode(env):
+    def episode():
+        obs, _ = env.reset(seed=11)
+        expert = env.make_expert()
+        expert.reset()
+        frames = [obs]
+        for _ in range(20):
+            obs, *_ = env.step(expert.act(obs))
+            frames.append(obs)
+        return frames, env.task_state()
+
+    (a, sa), (b, sb) = episode(), episode()
+    assert sa == sb
+    for fa, fb in zip(a, b, strict=True):
+        for k in fa:
+            np.testing.assert_array_equal(fa[k], fb[k], err_msg=k)
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_expert_succeeds(task):
+    env = make(task, cameras=())
+    for seed in EXPERT_SEEDS:
+        obs, info = env.reset(seed=seed)
+        expert = env.make_expert()
+        expert.reset()
+        done = False
+        while not done:
+            obs, _, term, trunc, info = env.step(expert.act(obs))
+            done = term or trunc
+        assert info["is_success"], (seed, info)
+        assert 0 < info["completion_time_s"] <= env.config.episode_s
+    env.close()
+
+
+def test_arm_ik_matches_mujoco():
+    env = make(TASKS[0], cameras=())
+    env.reset(seed=0)
+    rng = np.random.default_rng(1)
+    for _ in range(20):
+        q = env.robot.q
+        q[:3] = rng.uniform(-0.2, 0.2, 3)
+        q[3:6] = rng.uniform([-3, -1.4, -3], [3, 1.4, 3])
+        env.set_robot_q(q)
+        T = env.palm_pose()  # MuJoCo's palm pose is the reference
+        np.testing.assert_allclose(env.palm_for_arm_q(q[:6]), T, atol=1e-9)
+        q_ik = env.arm_q_for_palm(T, q_near=q[:6])
+        np.testing.assert_allclose(q_ik, q[:6], atol=1e-9)
+    env.close()
