@@ -1,0 +1,19 @@
+"""Recording expert demonstrations into LeRobot v3 datasets, and the seed ranges of collection and evaluation."""
+
+from sata.data.seeds import (
+    COLLECTION_SEED_START,
+    EVALUATION_SEED_START,
+    SeedRangeError,
+    collection_seeds,
+    evaluation_seeds,
+    seed_kind,
+)
+
+__all__ = [
+    "COLLECTION_SEED_START",
+    "EVALUATION_SEED_START",
+    "SeedRangeError",
+    "collection_seeds",
+    "evaluation_seeds",
+    "seed_kind",
+]

@@ -1,0 +1,426 @@
+"""Recording the scripted expert into a LeRobot v3 dataset (the paper's demonstrations, "Data Collection").
+
+``collect`` rolls a task's expert for successive collection seeds (``sata.data.seeds``) and records every
+successful episode; failed ones are counted and listed, not recorded. The dataset carries what a policy needs
+to anchor its tactile tokens in ``meta/sata.json``: the env's ``dataset_metadata()`` (URDF text, joint names,
+base link, tactile key -> sensor link, task config) plus the seeds, the failures and the expert.
+
+Durability. LeRobot 0.6.1 keeps a dataset's data parquet open until ``finalize()`` (no footer before it) and
+rewrites ``meta/info.json`` after every ``save_episode``, so an interrupted, un-finalized dataset cannot be
+read back. Here every episode (``commit_every`` episodes) is one writer session: ``LeRobotDataset.resume``,
+record, ``finalize``; a resumed writer always starts new data/episode/video files, so files of earlier sessions
+are never written again. After each session a *commit* is written atomically to ``meta/sata.json``: the list
+of the dataset's files and a copy of the three files LeRobot rewrites (``info.json``, ``stats.json``,
+``tasks.parquet``). Opening an existing collection rolls the directory back to its last commit (deletes files
+it does not list, restores the three copies), so a run killed anywhere, even inside LeRobot's writes, resumes
+from its last finished episode with the same seeds.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import math
+import os
+import shutil
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sata.data.seeds import collection_seeds
+from sata.utils.io import atomic_write_json
+
+SATA_META = "meta/sata.json"
+"""The collection's metadata and commit record, relative to the dataset root."""
+COMMIT_DIR = "meta/sata_commit"
+FORMAT = "sata-collection/1"
+_REWRITTEN = ("meta/info.json", "meta/stats.json", "meta/tasks.parquet")  # LeRobot rewrites these in place
+_TRACKED = ("data", "videos", "meta/episodes", "images")  # LeRobot adds files here (images/: temporary PNGs)
+_IMAGE_NAMES = ["height", "width", "channel"]
+
+EnvFactory = Callable[[str], Any]
+
+
+class CollectionMismatchError(ValueError):
+    """The output directory holds a different collection (task, config, expert or features)."""
+
+
+# ------------------------------------------------------------------------------------------------
+# tasks and envs
+
+
+def known_tasks() -> tuple[str, ...]:
+    from sata import envs  # the task package; imported lazily so that recording code imports without it
+
+    return tuple(envs.TASKS)
+
+
+def check_task(task: str) -> str:
+    """``task``, or a ValueError that lists the known tasks."""
+    tasks = known_tasks()
+    if task not in tasks:
+        raise ValueError(f"unknown task {task!r}; known tasks: {', '.join(tasks)}")
+    return task
+
+
+def default_env_factory(task: str):
+    from sata import envs
+
+    return envs.make(check_task(task))
+
+
+def rollout(env, expert, seed: int, on_step: Callable[[dict, np.ndarray], None] | None = None) -> tuple[dict, int]:
+    """One expert episode from ``env.reset(seed=seed)``; ``on_step(obs, action)`` sees every (observation, the
+    action taken from it) pair. Returns the last step's info and the number of steps."""
+    obs, _ = env.reset(seed=seed)
+    expert.reset()
+    steps = 0
+    while True:
+        action = np.asarray(expert.act(obs), dtype=np.float32)
+        if on_step is not None:
+            on_step(obs, action)
+        obs, _, terminated, truncated, info = env.step(action)
+        steps += 1
+        if terminated or truncated:
+            return dict(info), steps
+
+
+def features_from_env(env, camera_video: bool = False) -> dict[str, dict]:
+    """LeRobot features of ``env``'s observation and action spaces: ``observation.state`` and ``action`` as
+    float32 with the joint names, cameras as ``image`` (``video`` with ``camera_video``), tactile images always
+    as lossless ``image``."""
+    from gymnasium import spaces
+
+    u = env.unwrapped
+    joints = list(u.dataset_metadata()["joint_names"])
+    features: dict[str, dict] = {}
+    for key, space in u.observation_space.spaces.items():
+        if not isinstance(space, spaces.Box):
+            raise TypeError(f"observation {key!r}: only Box spaces can be recorded, got {type(space).__name__}")
+        shape = tuple(int(s) for s in space.shape)
+        if key.startswith("observation.images."):
+            if space.dtype != np.uint8 or len(shape) != 3 or shape[2] != 3:
+                raise TypeError(f"observation {key!r}: expected a uint8 (H, W, 3) image, got {space.dtype} {shape}")
+            tactile = key.startswith("observation.images.tactile_")
+            dtype = "video" if camera_video and not tactile else "image"
+            features[key] = {"dtype": dtype, "shape": shape, "names": list(_IMAGE_NAMES)}
+        else:
+            names = joints if key == "observation.state" and shape == (len(joints),) else None
+            features[key] = {"dtype": "float32", "shape": shape, "names": names}
+    act = u.action_space
+    if tuple(act.shape) != (len(joints),):
+        raise TypeError(f"action space {tuple(act.shape)} does not match the {len(joints)} joint names")
+    features["action"] = {"dtype": "float32", "shape": tuple(int(s) for s in act.shape), "names": joints}
+    return features
+
+
+def _frame(obs: dict, action: np.ndarray, features: dict, task: str) -> dict:
+    frame: dict[str, Any] = {"task": task}
+    for key, ft in features.items():
+        value = action if key == "action" else obs[key]
+        # A copy: LeRobot keeps non-image values by reference until save_episode, and an env may reuse buffers.
+        frame[key] = np.array(value, dtype=np.uint8 if ft["dtype"] in ("image", "video") else np.float32)
+    return frame
+
+
+# ------------------------------------------------------------------------------------------------
+# the commit record
+
+
+def _jsonable(obj):
+    return json.loads(json.dumps(obj, default=list))
+
+
+def _now() -> str:
+    return _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
+
+
+def _finite_or_none(x) -> float | None:
+    try:
+        x = float(x)
+    except (TypeError, ValueError):
+        return None
+    return x if math.isfinite(x) else None
+
+
+def _tracked_files(root: Path) -> list[str]:
+    out = []
+    for d in _TRACKED:
+        base = root / d
+        if base.is_dir():
+            out.extend(p.relative_to(root).as_posix() for p in base.rglob("*") if p.is_file())
+    return sorted(out)
+
+
+def _fsync(path: Path) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def _write_commit(root: Path, state: dict) -> None:
+    """Snapshots the rewritten files, then publishes ``state`` with the new commit atomically."""
+    cid = state["commit"]["id"] + 1
+    snap = root / COMMIT_DIR / f"{cid:06d}"
+    if snap.exists():  # left by a run killed before it published this commit
+        shutil.rmtree(snap)
+    snap.mkdir(parents=True)
+    saved = []
+    for rel in _REWRITTEN:
+        if (root / rel).exists():
+            shutil.copyfile(root / rel, snap / Path(rel).name)
+            _fsync(snap / Path(rel).name)
+            saved.append(rel)
+    files = _tracked_files(root)
+    previous = set(state["commit"]["files"])
+    for rel in files:
+        if rel not in previous:
+            _fsync(root / rel)
+    state["commit"] = {"id": cid, "files": files, "snapshot": saved}
+    state["updated_at"] = _now()
+    atomic_write_json(root / SATA_META, state)
+    for old in (root / COMMIT_DIR).iterdir():
+        if old.name != snap.name:
+            shutil.rmtree(old, ignore_errors=True)
+
+
+def _recover(root: Path, state: dict) -> None:
+    """Rolls ``root`` back to the last commit in ``state``."""
+    commit = state["commit"]
+    listed = set(commit["files"])
+    present = set(_tracked_files(root))
+    missing = sorted(listed - present)
+    if missing:
+        raise RuntimeError(f"{root}: files of the last commit are missing ({missing[:3]} ...); cannot resume")
+    for rel in sorted(present - listed):
+        (root / rel).unlink()
+    for d in _TRACKED:  # empty folders left by the removed files
+        base = root / d
+        if base.is_dir():
+            for sub in sorted((p for p in base.rglob("*") if p.is_dir()), key=lambda p: len(p.parts), reverse=True):
+                if not any(sub.iterdir()):
+                    sub.rmdir()
+    snap = root / COMMIT_DIR / f"{commit['id']:06d}"
+    for rel in _REWRITTEN:
+        target = root / rel
+        if rel in commit["snapshot"]:
+            src = snap / Path(rel).name
+            if not target.exists() or target.read_bytes() != src.read_bytes():
+                tmp = target.with_name(f".{target.name}.restore")
+                shutil.copyfile(src, tmp)
+                os.replace(tmp, target)
+        elif target.exists():
+            target.unlink()
+    if (root / COMMIT_DIR).is_dir():
+        for old in (root / COMMIT_DIR).iterdir():
+            if old.name != snap.name:
+                shutil.rmtree(old, ignore_errors=True)
+
+
+def _identity(state: dict) -> dict:
+    return {k: state[k] for k in ("task", "task_description", "fps", "expert", "seed_start", "features", "env")}
+
+
+def _check_same(root: Path, have: dict, want: dict) -> None:
+    diffs = []
+    for key, value in want.items():
+        if have.get(key) != value:
+            if isinstance(value, dict) and isinstance(have.get(key), dict):
+                sub = sorted(k for k in set(value) | set(have[key]) if value.get(k) != have[key].get(k))
+                diffs.append(f"{key} ({', '.join(sub)})")
+            else:
+                diffs.append(f"{key} (recorded {have.get(key)!r}, requested {value!r})")
+    if diffs:
+        raise CollectionMismatchError(
+            f"{root} holds a different collection; these differ: {'; '.join(diffs)}. "
+            "Use another --out directory (or delete this one) to record this configuration."
+        )
+
+
+def load_collection_metadata(root: str | Path) -> dict:
+    """The ``meta/sata.json`` of a collection."""
+    return json.loads((Path(root) / SATA_META).read_text())
+
+
+# ------------------------------------------------------------------------------------------------
+# collect
+
+
+def _create(root: Path, repo_id: str, state: dict, features: dict, fps: int, camera_video: bool) -> None:
+    """Creates the empty dataset and its first commit in a staging folder, then moves it to ``root``."""
+    from lerobot.datasets import LeRobotDataset
+
+    staging = root.with_name(f".{root.name}.creating-{os.getpid()}")
+    if staging.exists():
+        shutil.rmtree(staging)
+    ds = LeRobotDataset.create(
+        repo_id=repo_id, fps=fps, features=features, root=staging, robot_type="sata_hand", use_videos=camera_video
+    )
+    ds.finalize()
+    _write_commit(staging, state)
+    if root.exists():
+        root.rmdir()  # only ever an empty folder here
+    os.replace(staging, root)
+
+
+def collect(
+    task: str,
+    episodes: int,
+    out_dir: str | Path,
+    *,
+    env_factory: EnvFactory | None = None,
+    blind: bool = False,
+    repo_id: str | None = None,
+    seed_start: int = 0,
+    camera_video: bool = False,
+    progress: bool = True,
+    commit_every: int = 1,
+) -> Path:
+    """Records ``episodes`` successful expert episodes of ``task`` into a LeRobot v3 dataset at ``out_dir``.
+
+    Seeds are the collection seeds ``seed_start, seed_start + 1, ...`` in order; failed episodes use up their
+    seed and are listed in ``meta/sata.json``. Rerunning the same call after an interruption continues with the
+    next unused seed and stops at exactly ``episodes`` recorded episodes. ``commit_every`` episodes make one
+    LeRobot writer session (fewer, larger files; a hard kill loses at most that many). Returns ``out_dir``."""
+    import sata
+
+    if episodes < 0 or commit_every < 1:
+        raise ValueError(f"need episodes >= 0 and commit_every >= 1, got {episodes}, {commit_every}")
+    collection_seeds(0, start=seed_start)  # a start outside the collection range fails here
+    root = Path(out_dir)
+    repo_id = repo_id or f"local/sata_{task}"
+    env = (env_factory or default_env_factory)(task)
+    try:
+        u = env.unwrapped
+        features = features_from_env(env, camera_video)
+        want = {
+            "task": task,
+            "task_description": str(u.task_description),
+            "fps": int(u.fps),
+            "expert": {"kind": "scripted", "blind": bool(blind)},
+            "seed_start": int(seed_start),
+            "features": _jsonable(features),
+            "env": _jsonable(u.dataset_metadata()),
+        }
+        for stale in root.parent.glob(f".{root.name}.creating-*") if root.parent.is_dir() else ():
+            shutil.rmtree(stale, ignore_errors=True)
+        if (root / SATA_META).exists():
+            state = load_collection_metadata(root)
+            if state.get("format") != FORMAT:
+                raise CollectionMismatchError(f"{root / SATA_META}: unknown format {state.get('format')!r}")
+            _check_same(root, _identity(state), want)
+            _recover(root, state)
+        elif root.exists() and (not root.is_dir() or any(root.iterdir())):
+            what = "a LeRobot dataset not recorded by `sata collect`" if (root / "meta/info.json").exists() else (
+                "not an empty folder")  # fmt: skip
+            raise CollectionMismatchError(f"{root} is {what} (no {SATA_META}); refusing to write into it")
+        else:
+            import lerobot
+
+            state = {
+                "format": FORMAT,
+                **want,
+                "repo_id": repo_id,
+                "sata_version": sata.__version__,
+                "lerobot_version": getattr(lerobot, "__version__", None),
+                "created_at": _now(),
+                "updated_at": None,
+                "target_episodes": int(episodes),
+                "episodes": [],  # recorded: episode_index, seed, frames, ...
+                "failed": [],  # not recorded: seed, end_event
+                "collection_seeds": [],  # every seed used, in order
+                "commit": {"id": 0, "files": [], "snapshot": []},
+            }
+            _create(root, repo_id, state, features, want["fps"], camera_video)
+            state = load_collection_metadata(root)
+        if len(state["episodes"]) > episodes:
+            raise ValueError(f"{root} already holds {len(state['episodes'])} episodes, more than {episodes} asked for")
+        state["target_episodes"] = int(episodes)
+        _record(env, state, root, episodes, features, blind, progress, commit_every)
+    finally:
+        env.close()
+    return root
+
+
+def _record(env, state, root, episodes, features, blind, progress, commit_every) -> None:
+    from lerobot.datasets import LeRobotDataset
+    from tqdm import tqdm
+
+    expert = env.unwrapped.make_expert(blind=blind)
+    bar = tqdm(total=episodes, initial=len(state["episodes"]), desc=state["task"], unit="ep", disable=not progress)
+
+    def postfix():
+        tried = len(state["collection_seeds"])
+        bar.set_postfix(success=f"{len(state['episodes'])}/{tried}", failed=len(state["failed"]))
+
+    postfix()
+    try:
+        while len(state["episodes"]) < episodes:
+            ds = LeRobotDataset.resume(state["repo_id"], root=root)
+            done = len(_session(ds, env, expert, state, root, episodes, features, commit_every))
+            bar.update(done)
+            postfix()
+    finally:
+        bar.close()
+
+
+def _session(ds, env, expert, state, root, episodes, features, commit_every) -> list[dict]:
+    """Up to ``commit_every`` expert episodes into the writer ``ds``, then finalize and commit. Returns the
+    episodes it recorded. On an interruption it commits the finished ones (or, if LeRobot itself was cut off,
+    rolls back to the last commit) and re-raises."""
+    new_eps: list[dict] = []
+    new_failed: list[dict] = []
+    saving = ok = False
+
+    def add(obs, action):
+        ds.add_frame(_frame(obs, action, features, state["task_description"]))
+
+    try:
+        while len(state["episodes"]) + len(new_eps) < episodes and len(new_eps) + len(new_failed) < commit_every:
+            offset = state["seed_start"] + len(state["collection_seeds"]) + len(new_eps) + len(new_failed)
+            (seed,) = collection_seeds(1, start=offset)
+            info, steps = rollout(env, expert, seed, add)
+            if bool(info.get("is_success", False)):
+                saving = True
+                ds.save_episode()
+                saving = False
+                new_eps.append({
+                    "episode_index": len(state["episodes"]) + len(new_eps),
+                    "seed": seed,
+                    "frames": steps,
+                    "completion_time_s": _finite_or_none(info.get("completion_time_s")),
+                    "first_contact_success": bool(info.get("first_contact_success", False)),
+                    "end_event": info.get("end_event"),
+                })  # fmt: skip
+            else:
+                ds.clear_episode_buffer()
+                new_failed.append({"seed": seed, "end_event": info.get("end_event")})
+        ok = True
+    finally:
+        # Interrupted mid-episode: drop its frames, keep the episodes this session finished.
+        if ds.has_pending_frames():
+            ds.clear_episode_buffer()
+        try:
+            ds.finalize()
+            finalized = True
+        except Exception:
+            finalized = False
+            if ok:
+                raise
+        expected = len(state["episodes"]) + len(new_eps)
+        if finalized and not saving and ds.meta.total_episodes == expected:
+            state["episodes"].extend(new_eps)
+            state["failed"].extend(new_failed)
+            used = sorted([e["seed"] for e in new_eps] + [f["seed"] for f in new_failed])
+            state["collection_seeds"] = [*state["collection_seeds"], *used]
+            _write_commit(root, state)
+        else:  # the interruption hit LeRobot's own writes: back to the last commit
+            _recover(root, load_collection_metadata(root))
+            state.update(load_collection_metadata(root))
+            if ok:
+                raise RuntimeError(f"{root}: LeRobot holds {ds.meta.total_episodes} episodes, expected {expected}")
+    return new_eps

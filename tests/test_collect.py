@@ -1,0 +1,191 @@
+"""Recording the expert into LeRobot v3 datasets (sata.data.collect), against the fake env of tests/fake_env.py:
+round trip, resume after an interruption, failed episodes, refusal of a different collection, seed ranges."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+from fake_env import CAM, FINGERS, JOINTS, TACTILE, expected_action, expected_obs, factory
+
+from sata.data import SeedRangeError, collection_seeds, evaluation_seeds, seed_kind
+from sata.data.collect import SATA_META, CollectionMismatchError, collect, load_collection_metadata
+
+REPO = "local/fake"
+
+
+def load(root):
+    from lerobot.datasets import LeRobotDataset
+
+    return LeRobotDataset(REPO, root=root)
+
+
+def frames_by_episode(ds):
+    out = {}
+    for i in range(len(ds)):
+        item = ds[i]
+        out.setdefault(int(item["episode_index"]), []).append(item)
+    return out
+
+
+def assert_episode_matches(frames, seed, blind=False):
+    for t, item in enumerate(frames):
+        obs = expected_obs(seed, t)
+        assert int(item["frame_index"]) == t
+        np.testing.assert_array_equal(item["observation.state"].numpy(), obs["observation.state"])
+        np.testing.assert_array_equal(item["action"].numpy(), expected_action(seed, t, blind))
+        for key, value in obs.items():
+            if key.startswith("observation.images."):  # read back (C, H, W) float in [0, 1]; PNG is lossless
+                got = (item[key].permute(1, 2, 0) * 255).round().to(torch.uint8).numpy()
+                np.testing.assert_array_equal(got, value, err_msg=key)
+
+
+def test_collect_round_trip(tmp_path):
+    root = tmp_path / "ds"
+    out = collect("usb_insert", 3, root, env_factory=factory(steps=5), repo_id=REPO, progress=False)
+    assert out == root
+    ds = load(root)
+    assert ds.num_episodes == 3 and ds.num_frames == 15 and ds.fps == 30
+    f = ds.features
+    assert f["observation.state"]["shape"] == (4,) and f["observation.state"]["names"] == list(JOINTS)
+    assert f["action"]["dtype"] == "float32" and f["action"]["names"] == list(JOINTS)
+    for cam in ("head", "wrist"):
+        assert f[f"observation.images.{cam}"]["dtype"] == "image" and f[f"observation.images.{cam}"]["shape"] == CAM
+    for finger in FINGERS:
+        assert f[f"observation.images.tactile_{finger}"] == {
+            "dtype": "image", "shape": TACTILE, "names": ["height", "width", "channel"]}  # fmt: skip
+    episodes = frames_by_episode(ds)
+    for ep, seed in zip(range(3), (0, 1, 2), strict=True):
+        assert len(episodes[ep]) == 5
+        assert_episode_matches(episodes[ep], seed)
+    assert ds[0]["task"] == "do the usb_insert"
+    assert ds[0]["observation.state"].dtype.is_floating_point
+
+    meta = load_collection_metadata(root)
+    assert meta["task"] == "usb_insert" and meta["task_description"] == "do the usb_insert"
+    assert meta["env"]["urdf"] == "<robot name='fake'/>" and meta["env"]["joint_names"] == list(JOINTS)
+    assert meta["env"]["tactile_sensors"]["observation.images.tactile_thumb"] == "thumb_tactile"
+    assert meta["env"]["task_config"] == {"variant": "default", "steps": 5}
+    assert meta["expert"] == {"kind": "scripted", "blind": False}
+    assert [e["seed"] for e in meta["episodes"]] == [0, 1, 2] and meta["collection_seeds"] == [0, 1, 2]
+    assert [e["episode_index"] for e in meta["episodes"]] == [0, 1, 2]
+    assert meta["failed"] == [] and meta["sata_version"] and meta["created_at"] and meta["updated_at"]
+    assert meta["episodes"][0]["completion_time_s"] == pytest.approx(5 / 30)
+    # LeRobot's own info.json is untouched by sata (it drops unknown keys on load, so nothing of ours goes there).
+    info = json.loads((root / "meta/info.json").read_text())
+    assert "sata" not in info and info["robot_type"] == "sata_hand"
+    assert not [p for p in (root / "images").rglob("*") if p.is_file()]  # LeRobot's temporary PNGs are gone
+
+
+def test_failed_episodes_are_skipped_and_listed(tmp_path):
+    root = tmp_path / "ds"
+    collect("usb_insert", 3, root, env_factory=factory(fail_seeds={1, 3}), repo_id=REPO, progress=False)
+    meta = load_collection_metadata(root)
+    assert [e["seed"] for e in meta["episodes"]] == [0, 2, 4]
+    assert meta["failed"] == [{"seed": 1, "end_event": "dropped"}, {"seed": 3, "end_event": "dropped"}]
+    assert meta["collection_seeds"] == [0, 1, 2, 3, 4]
+    ds = load(root)
+    assert ds.num_episodes == 3
+    episodes = frames_by_episode(ds)
+    assert_episode_matches(episodes[1], seed=2)
+    assert_episode_matches(episodes[2], seed=4)
+
+
+@pytest.mark.parametrize("how", ["keyboard", "crash"])
+def test_interrupted_collection_resumes(tmp_path, how):
+    root = tmp_path / "ds"
+    kwargs = {"interrupt_at": (3, 2)} if how == "keyboard" else {"crash_at": (3, 2)}
+    with pytest.raises(KeyboardInterrupt if how == "keyboard" else RuntimeError):
+        collect("usb_insert", 5, root, env_factory=factory(fail_seeds={1}, **kwargs), repo_id=REPO, progress=False)
+    # Seeds 0, 2 recorded, 1 failed, 3 interrupted at step 2: the dataset is readable and holds two episodes.
+    meta = load_collection_metadata(root)
+    assert [e["seed"] for e in meta["episodes"]] == [0, 2] and meta["collection_seeds"] == [0, 1, 2]
+    before = load(root)
+    assert before.num_episodes == 2
+    first = before[0]["observation.images.tactile_thumb"].clone()
+
+    env_factory = factory(fail_seeds={1})
+    collect("usb_insert", 5, root, env_factory=env_factory, repo_id=REPO, progress=False)
+    meta = load_collection_metadata(root)
+    assert [e["seed"] for e in meta["episodes"]] == [0, 2, 3, 4, 5]
+    assert meta["collection_seeds"] == [0, 1, 2, 3, 4, 5] and [f["seed"] for f in meta["failed"]] == [1]
+    ds = load(root)
+    assert ds.num_episodes == 5 and ds.num_frames == 25
+    assert (ds[0]["observation.images.tactile_thumb"] == first).all()
+    episodes = frames_by_episode(ds)
+    for ep, seed in enumerate((0, 2, 3, 4, 5)):
+        assert_episode_matches(episodes[ep], seed)
+    assert [int(i) for i in ds.hf_dataset["index"]] == list(range(25))
+
+    # The same command once more: nothing to do, nothing changes.
+    collect("usb_insert", 5, root, env_factory=env_factory, repo_id=REPO, progress=False)
+    assert load(root).num_episodes == 5
+
+
+def test_hard_kill_inside_lerobot_rolls_back_to_last_commit(tmp_path):
+    """A run killed after LeRobot wrote part of an episode (here: an extra un-finalized session) is rolled back
+    to the last commit, and the rerun ends with the same dataset as an uninterrupted run."""
+    from lerobot.datasets import LeRobotDataset
+
+    root = tmp_path / "ds"
+    collect("usb_insert", 2, root, env_factory=factory(), repo_id=REPO, progress=False)
+    ds = LeRobotDataset.resume(REPO, root=root)  # a writer that never finalizes, as if killed
+    for t in range(5):
+        frame = {**expected_obs(99, t), "action": expected_action(99, t), "task": "do the usb_insert"}
+        ds.add_frame(frame)
+    ds.save_episode()
+    ds.writer._pq_writer = None  # leave the parquet file without its footer, like a killed process
+    ds.meta._pq_writer = None
+    assert json.loads((root / "meta/info.json").read_text())["total_episodes"] == 3
+    collect("usb_insert", 3, root, env_factory=factory(), repo_id=REPO, progress=False)
+    meta = load_collection_metadata(root)
+    assert [e["seed"] for e in meta["episodes"]] == [0, 1, 2]
+    ds = load(root)
+    assert ds.num_episodes == 3
+    assert_episode_matches(frames_by_episode(ds)[2], seed=2)
+
+
+def test_different_collection_is_refused(tmp_path):
+    root = tmp_path / "ds"
+    collect("usb_insert", 1, root, env_factory=factory(), repo_id=REPO, progress=False)
+    with pytest.raises(CollectionMismatchError, match=r"task_config"):
+        collect("usb_insert", 2, root, env_factory=factory(variant="other"), repo_id=REPO, progress=False)
+    with pytest.raises(CollectionMismatchError, match=r"task \(recorded 'usb_insert', requested 'card_slide'\)"):
+        collect("card_slide", 2, root, env_factory=factory(), repo_id=REPO, progress=False)
+    with pytest.raises(CollectionMismatchError, match=r"expert"):
+        collect("usb_insert", 2, root, env_factory=factory(), blind=True, repo_id=REPO, progress=False)
+    with pytest.raises(CollectionMismatchError, match=r"features"):
+        collect("usb_insert", 2, root, env_factory=factory(), camera_video=True, repo_id=REPO, progress=False)
+    assert load_collection_metadata(root)["commit"]["id"] == 2 and load(root).num_episodes == 1
+    other = tmp_path / "other"
+    other.mkdir()
+    (other / "notes.txt").write_text("x")
+    with pytest.raises(CollectionMismatchError, match=r"not an empty folder"):
+        collect("usb_insert", 1, other, env_factory=factory(), repo_id=REPO, progress=False)
+    with pytest.raises(ValueError, match=r"already holds 1 episodes"):
+        collect("usb_insert", 0, root, env_factory=factory(), repo_id=REPO, progress=False)
+
+
+def test_blind_expert_is_recorded_as_blind(tmp_path):
+    root = tmp_path / "ds"
+    collect("usb_insert", 1, root, env_factory=factory(steps=3), blind=True, repo_id=REPO, seed_start=7,
+            progress=False)  # fmt: skip
+    meta = load_collection_metadata(root)
+    assert meta["expert"]["blind"] is True and meta["episodes"][0]["seed"] == 7
+    assert_episode_matches(frames_by_episode(load(root))[0], seed=7, blind=True)
+    assert (root / SATA_META).is_file()
+
+
+def test_seed_ranges_are_disjoint():
+    assert list(collection_seeds(3)) == [0, 1, 2] and list(collection_seeds(2, start=10)) == [10, 11]
+    assert evaluation_seeds(2)[0] == 1_000_000 and seed_kind(999_999) == "collection"
+    assert seed_kind(evaluation_seeds(1, start=5)[0]) == "evaluation"
+    assert list(collection_seeds(1, start=999_999)) == [999_999]
+    with pytest.raises(SeedRangeError, match="would leave the collection range"):
+        collection_seeds(2, start=999_999)
+    with pytest.raises(SeedRangeError):
+        evaluation_seeds(1, start=-1)
+    with pytest.raises(SeedRangeError):
+        collect("usb_insert", 1, "unused", env_factory=factory(), seed_start=1_000_000, progress=False)
