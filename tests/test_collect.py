@@ -178,7 +178,7 @@ def test_blind_expert_is_recorded_as_blind(tmp_path):
     assert (root / SATA_META).is_file()
 
 
-def test_seed_ranges_are_disjoint():
+def test_seed_ranges_are_disjoint(tmp_path):
     assert list(collection_seeds(3)) == [0, 1, 2] and list(collection_seeds(2, start=10)) == [10, 11]
     assert evaluation_seeds(2)[0] == 1_000_000 and seed_kind(999_999) == "collection"
     assert seed_kind(evaluation_seeds(1, start=5)[0]) == "evaluation"
@@ -188,4 +188,5 @@ def test_seed_ranges_are_disjoint():
     with pytest.raises(SeedRangeError):
         evaluation_seeds(1, start=-1)
     with pytest.raises(SeedRangeError):
-        collect("usb_insert", 1, "unused", env_factory=factory(), seed_start=1_000_000, progress=False)
+        collect("usb_insert", 1, tmp_path / "ds", env_factory=factory(), seed_start=1_000_000, progress=False)
+    assert not (tmp_path / "ds").exists()

@@ -71,9 +71,11 @@ def default_env_factory(task: str):
     return envs.make(check_task(task))
 
 
-def rollout(env, expert, seed: int, on_step: Callable[[dict, np.ndarray], None] | None = None) -> tuple[dict, int]:
+def rollout(
+    env, expert, seed: int, on_step: Callable[[dict, np.ndarray], None] | None = None
+) -> tuple[dict, int, dict]:
     """One expert episode from ``env.reset(seed=seed)``; ``on_step(obs, action)`` sees every (observation, the
-    action taken from it) pair. Returns the last step's info and the number of steps."""
+    action taken from it) pair. Returns the last step's info, the number of steps and the last observation."""
     obs, _ = env.reset(seed=seed)
     expert.reset()
     steps = 0
@@ -84,7 +86,7 @@ def rollout(env, expert, seed: int, on_step: Callable[[dict, np.ndarray], None] 
         obs, _, terminated, truncated, info = env.step(action)
         steps += 1
         if terminated or truncated:
-            return dict(info), steps
+            return dict(info), steps, obs
 
 
 def features_from_env(env, camera_video: bool = False) -> dict[str, dict]:
@@ -290,7 +292,7 @@ def collect(
 
     if episodes < 0 or commit_every < 1:
         raise ValueError(f"need episodes >= 0 and commit_every >= 1, got {episodes}, {commit_every}")
-    collection_seeds(0, start=seed_start)  # a start outside the collection range fails here
+    collection_seeds(1, start=seed_start)  # a start outside the collection range fails here
     root = Path(out_dir)
     repo_id = repo_id or f"local/sata_{task}"
     env = (env_factory or default_env_factory)(task)
@@ -383,7 +385,7 @@ def _session(ds, env, expert, state, root, episodes, features, commit_every) -> 
         while len(state["episodes"]) + len(new_eps) < episodes and len(new_eps) + len(new_failed) < commit_every:
             offset = state["seed_start"] + len(state["collection_seeds"]) + len(new_eps) + len(new_failed)
             (seed,) = collection_seeds(1, start=offset)
-            info, steps = rollout(env, expert, seed, add)
+            info, steps, _ = rollout(env, expert, seed, add)
             if bool(info.get("is_success", False)):
                 saving = True
                 ds.save_episode()
