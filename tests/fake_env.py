@@ -103,3 +103,19 @@ def factory(**kwargs):
         return FakeEnv(task, **kwargs)
 
     return make
+
+
+def fake_envs_module(**kwargs):
+    """A stand-in for the ``sata.envs`` package (``TASKS``, ``make``) to put into ``sys.modules``."""
+    import types
+
+    mod = types.ModuleType("sata.envs")
+    mod.TASKS = ("usb_insert", "bulb_install", "card_slide")
+
+    def make(task: str, **overrides):
+        if task not in mod.TASKS:
+            raise ValueError(f"unknown task {task!r}")
+        return FakeEnv(task, **{**kwargs, **overrides})
+
+    mod.make = make
+    return mod

@@ -190,3 +190,35 @@ def test_seed_ranges_are_disjoint(tmp_path):
     with pytest.raises(SeedRangeError):
         collect("usb_insert", 1, tmp_path / "ds", env_factory=factory(), seed_start=1_000_000, progress=False)
     assert not (tmp_path / "ds").exists()
+
+
+@pytest.fixture
+def fake_envs(monkeypatch):
+    import sys
+
+    from fake_env import fake_envs_module
+
+    import sata
+
+    mod = fake_envs_module(fail_seeds={1})
+    monkeypatch.setitem(sys.modules, "sata.envs", mod)
+    monkeypatch.setattr(sata, "envs", mod, raising=False)
+    return mod
+
+
+def test_cli_collect(tmp_path, fake_envs, capsys):
+    from sata.cli import main
+
+    out = tmp_path / "ds"
+    args = ["collect", "--task", "card_slide", "--episodes", "2", "--out", str(out), "--no-progress"]
+    assert main(args) == 0
+    summary = "2 episodes (10 frames) of 'card_slide', 1 failed expert episodes skipped, seeds 0..2"
+    assert summary in capsys.readouterr().out
+    assert main([*args[:4], "3", *args[5:]]) == 0  # more episodes: continues with seed 3
+    assert [e["seed"] for e in load_collection_metadata(out)["episodes"]] == [0, 2, 3]
+    assert main(["collect", "--task", "usb_insert", "--episodes", "3", "--out", str(out), "--no-progress"]) == 2
+    assert "holds a different collection" in capsys.readouterr().err
+    assert main(["collect", "--task", "nope", "--episodes", "1", "--out", str(tmp_path / "x")]) == 2
+    err = capsys.readouterr().err
+    assert "unknown task 'nope'; known tasks: usb_insert, bulb_install, card_slide" in err
+    assert not (tmp_path / "x").exists()

@@ -60,7 +60,7 @@ def test_shear_colours():
     assert (zero == 0).all()
     plus_x = shear_image(np.full((1, 1), 255, np.uint8), np.full((1, 1), 128, np.uint8))[0, 0]
     assert plus_x[0] > 240 and plus_x[1] < 10 and plus_x[2] < 10  # +x: red, nearly full brightness
-    with pytest.raises(ValueError, match="no 'observation.images"):
+    with pytest.raises(ValueError, match=r"no 'observation\.images"):
         compose_frame({"observation.state": np.zeros(2)})
 
 
@@ -95,3 +95,20 @@ def test_render_episode_of_the_fake_expert(tmp_path):
     assert info["steps"] == 6 and info["frames"] == 7  # the first observation to the last
     decoded, _ = decode(tmp_path / "ep.mp4")
     assert len(decoded) == 7 and decoded[0].shape == compose_frame(expected_obs(4, 0)).shape
+
+
+def test_cli_render(tmp_path, monkeypatch, capsys):
+    import sys
+
+    from fake_env import fake_envs_module
+
+    import sata
+    from sata.cli import main
+
+    mod = fake_envs_module()
+    monkeypatch.setitem(sys.modules, "sata.envs", mod)
+    monkeypatch.setattr(sata, "envs", mod, raising=False)
+    assert main(["render", "--task", "bulb_install", "--seed", "2", "--out", str(tmp_path / "r.mp4")]) == 0
+    assert "6 frames at 30 fps" in capsys.readouterr().out and len(decode(tmp_path / "r.mp4")[0]) == 6
+    assert main(["render", "--task", "nope", "--seed", "2", "--out", str(tmp_path / "n.mp4")]) == 2
+    assert "known tasks: usb_insert, bulb_install, card_slide" in capsys.readouterr().err

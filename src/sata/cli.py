@@ -211,12 +211,89 @@ def _run_urdf(args: argparse.Namespace) -> int:
     return 0
 
 
+# ------------------------------------------------------------------------------------------------
+# sata collect / sata render (recording and videos; sata.data, sata.viz)
+
+
+def _known_task_or_exit(task: str) -> str | None:
+    """None when ``task`` is a registered task, else the error message (listing the known tasks)."""
+    try:
+        from sata.data.collect import check_task
+
+        check_task(task)
+    except ImportError as e:
+        return f"the task environments (sata.envs) cannot be imported: {e}"
+    except ValueError as e:
+        return str(e)
+    return None
+
+
+def _collect_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--task", required=True, help="task name (see sata.envs.TASKS)")
+    p.add_argument("--episodes", type=int, required=True, help="number of successful episodes to record")
+    p.add_argument("--out", required=True, help="dataset folder (LeRobot v3); rerun the same command to resume")
+    p.add_argument("--blind", action="store_true", help="the expert without its tactile feedback")
+    p.add_argument("--seed-start", type=int, default=0, help="first collection seed (default: 0)")
+    p.add_argument("--camera-video", action="store_true", help="store camera images as mp4 (tactile stays PNG)")
+    p.add_argument("--repo-id", help="LeRobot repo id (default: local/sata_<task>)")
+    p.add_argument("--commit-every", type=int, default=1, help="episodes per LeRobot writer session (default: 1)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def _run_collect(args: argparse.Namespace) -> int:
+    if error := _known_task_or_exit(args.task):
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    from sata.data.collect import CollectionMismatchError, collect, load_collection_metadata
+    from sata.data.seeds import SeedRangeError
+
+    try:
+        root = collect(args.task, args.episodes, args.out, blind=args.blind, repo_id=args.repo_id,
+                       seed_start=args.seed_start, camera_video=args.camera_video, progress=not args.no_progress,
+                       commit_every=args.commit_every)  # fmt: skip
+    except (CollectionMismatchError, SeedRangeError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    meta = load_collection_metadata(root)
+    seeds = meta["collection_seeds"]
+    frames = sum(e["frames"] for e in meta["episodes"])
+    print(
+        f"{root}: {len(meta['episodes'])} episodes ({frames} frames) of {meta['task']!r}, "
+        f"{len(meta['failed'])} failed expert episodes skipped, seeds {seeds[0] if seeds else '-'}.."
+        f"{seeds[-1] if seeds else '-'}"
+    )
+    return 0
+
+
+def _render_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--task", required=True, help="task name (see sata.envs.TASKS)")
+    p.add_argument("--seed", type=int, required=True, help="episode seed")
+    p.add_argument("--out", required=True, help="the mp4 file to write")
+    p.add_argument("--blind", action="store_true", help="the expert without its tactile feedback")
+
+
+def _run_render(args: argparse.Namespace) -> int:
+    if error := _known_task_or_exit(args.task):
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    from sata.viz.video import render_episode
+
+    info = render_episode(args.task, args.seed, args.out, blind=args.blind)
+    print(
+        f"wrote {info['path']}: {info['frames']} frames at {info['fps']} fps ({info['codec']}); "
+        f"success {bool(info.get('is_success'))}, end event {info.get('end_event')}"
+    )
+    return 0
+
+
 COMMANDS: dict[str, Command] = {
     "hand": Command(
         "load the hand and print every tactile sensor's pose, checked against MuJoCo", _hand_arguments, _run_hand
     ),
     "bench": Command("benchmarks that print a table and write JSON", _bench_arguments, _run_bench),
     "urdf": Command("write, check or print the packaged hand URDF files", _urdf_arguments, _run_urdf),
+    "collect": Command("record expert episodes of a task into a LeRobot dataset", _collect_arguments, _run_collect),
+    "render": Command("roll the expert of a task once and write an mp4", _render_arguments, _run_render),
 }
 
 
