@@ -17,11 +17,11 @@ FINGERS = ("thumb", "index")
 JOINTS = tuple(f"j{i}" for i in range(J))
 
 
-def expected_obs(seed: int, t: int) -> dict[str, np.ndarray]:
+def expected_obs(seed: int, t: int, cam_shape: tuple[int, int, int] = CAM) -> dict[str, np.ndarray]:
     rng = np.random.default_rng([seed, t])
     obs = {"observation.state": rng.uniform(-1, 1, J).astype(np.float32)}
     for cam in ("head", "wrist"):
-        obs[f"observation.images.{cam}"] = rng.integers(0, 256, CAM, dtype=np.uint8)
+        obs[f"observation.images.{cam}"] = rng.integers(0, 256, cam_shape, dtype=np.uint8)
     for f in FINGERS:
         obs[f"observation.images.tactile_{f}"] = rng.integers(0, 256, TACTILE, dtype=np.uint8)
     return obs
@@ -51,11 +51,12 @@ class FakeEnv(gym.Env):
     fps = 30
 
     def __init__(self, task: str = "usb_insert", steps: int = 5, fail_seeds=(), interrupt_at=None, crash_at=None,
-                 variant: str = "default"):  # fmt: skip
+                 variant: str = "default", cam_shape=CAM):  # fmt: skip
         self.task, self.steps, self.fail_seeds = task, steps, set(fail_seeds)
         self.interrupt_at, self.crash_at, self.variant = interrupt_at, crash_at, variant
         self.task_description = f"do the {task}"
-        image = {f"observation.images.{c}": spaces.Box(0, 255, CAM, np.uint8) for c in ("head", "wrist")}
+        self.cam_shape = tuple(cam_shape)
+        image = {f"observation.images.{c}": spaces.Box(0, 255, self.cam_shape, np.uint8) for c in ("head", "wrist")}
         tactile = {f"observation.images.tactile_{f}": spaces.Box(0, 255, TACTILE, np.uint8) for f in FINGERS}
         self.observation_space = spaces.Dict(
             {"observation.state": spaces.Box(-np.inf, np.inf, (J,), np.float32), **image, **tactile}
@@ -81,7 +82,7 @@ class FakeEnv(gym.Env):
         super().reset(seed=seed)
         self.seed, self.t = seed, 0
         self.seeds_reset.append(seed)
-        return expected_obs(seed, 0), {}
+        return expected_obs(seed, 0, self.cam_shape), {}
 
     def step(self, action):
         self.t += 1
@@ -93,7 +94,7 @@ class FakeEnv(gym.Env):
             "completion_time_s": self.t / self.fps if success else float("nan"),
             "end_event": ("inserted" if success else "dropped") if done else None,
         }
-        return expected_obs(self.seed, self.t), float(success), done, False, info
+        return expected_obs(self.seed, self.t, self.cam_shape), float(success), done, False, info
 
 
 def factory(**kwargs):

@@ -178,6 +178,20 @@ def test_blind_expert_is_recorded_as_blind(tmp_path):
     assert (root / SATA_META).is_file()
 
 
+def test_camera_video(tmp_path):
+    """Cameras as LeRobot mp4 videos (lossy, so only shapes are checked); tactile images stay exact PNG."""
+    root = tmp_path / "ds"
+    collect("usb_insert", 2, root, env_factory=factory(cam_shape=(64, 64, 3)), repo_id=REPO, camera_video=True,
+            progress=False)  # fmt: skip
+    ds = load(root)
+    assert sorted(ds.meta.video_keys) == ["observation.images.head", "observation.images.wrist"]
+    assert sorted(ds.meta.image_keys) == ["observation.images.tactile_index", "observation.images.tactile_thumb"]
+    item = ds[7]  # episode 1 (seed 1), frame 2
+    assert item["observation.images.head"].shape == (3, 64, 64)
+    got = (item["observation.images.tactile_thumb"].permute(1, 2, 0) * 255).round().to(torch.uint8).numpy()
+    np.testing.assert_array_equal(got, expected_obs(1, 2, (64, 64, 3))["observation.images.tactile_thumb"])
+
+
 def test_seed_ranges_are_disjoint(tmp_path):
     assert list(collection_seeds(3)) == [0, 1, 2] and list(collection_seeds(2, start=10)) == [10, 11]
     assert evaluation_seeds(2)[0] == 1_000_000 and seed_kind(999_999) == "collection"
