@@ -186,13 +186,17 @@ class SimRobot:
         mujoco.mj_step(self.model, self.data, nstep=self.config.substeps)
 
     def observation(self, cameras: tuple[str, ...] = ("head", "wrist")) -> dict[str, np.ndarray]:
-        """The contract's keys: state (J,), each camera (H, W, 3) uint8, each tactile depth image (rows, cols)."""
+        """The contract's keys: state (J,), each camera (H, W, 3) uint8, each tactile image (rows, cols, 3) uint8
+        (``TactileReader.encode``: depth, shear x, shear y) and each tactile depth image (rows, cols) float32 (m)."""
         obs = {"observation.state": self.q.astype(np.float32)}
         for cam in cameras:
             obs[f"observation.images.{cam}"] = self.render(cam)
-        depth = self.tactile.depth(self.data)  # (S, rows, cols)
+        tactile = self.tactile.read(self.data)  # (S, 3, rows, cols): depth (m), shear x, y (Pa)
+        images = self.tactile.encode(tactile)  # (S, rows, cols, 3) uint8
         for s, link in enumerate(self.sensor_links):
-            obs[f"observation.tactile_depth.{link.removesuffix('_tactile')}"] = depth[s]
+            finger = link.removesuffix("_tactile")
+            obs[f"observation.images.tactile_{finger}"] = images[s]
+            obs[f"observation.tactile_depth.{finger}"] = tactile[s, 0]
         return obs
 
     def render(self, camera: str) -> np.ndarray:
