@@ -277,3 +277,46 @@ def test_robot_observation_carries_tactile_images():
         assert np.all(image[..., 0] == 0) and np.all(image[..., 1:] == 128)  # nothing touches in free space
         depth = obs[f"observation.tactile_depth.{finger}"]
         assert depth.shape == (24, 24) and depth.dtype == np.float32 and np.count_nonzero(depth) == 0
+
+
+@pytest.mark.parametrize("link", ["index_tactile", "thumb_tactile"])
+def test_two_objects_on_one_pad_keep_their_own_shear(link):
+    """A 10 g block on the pad's -x half and a 30 g block on its +x half, the pad tilted 20 deg toward +y: each
+    block's imprint carries its own weight's downhill part (33.6 and 100.7 mN along +y)."""
+    config, pad = TactilePadConfig(), PadSpec()
+    spec = mujoco.MjSpec.from_file(str(hand_urdf_path()))
+    for joint in list(spec.joints):
+        spec.delete(joint)
+    spec.body("base").quat = list(np.array([0.9, 0.2, -0.3, 0.25]) / np.linalg.norm([0.9, 0.2, -0.3, 0.25]))
+    spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
+    spec.option.impratio = 10.0
+    add_tactile_pads(spec, SENSOR_LINKS, config)
+    half = (0.0025, 0.004, 0.002)
+    masses = {"light": 0.01, "heavy": 0.03}
+    for name, kg in masses.items():
+        body = spec.worldbody.add_body(name=name)
+        body.add_freejoint()
+        body.add_geom(type=mujoco.mjtGeom.mjGEOM_BOX, size=list(half), mass=kg)
+    model = spec.compile()
+    data = mujoco.MjData(model)
+    reader = TactileReader(model, SENSOR_LINKS, config)
+    mujoco.mj_kinematics(model, data)
+    R, origin = data.body(link).xmat.reshape(3, 3), data.body(link).xpos
+    tilt = np.deg2rad(20.0)
+    model.opt.gravity[:] = R @ (G * np.array([0.0, np.sin(tilt), -np.cos(tilt)]))
+    for name, x in (("light", -0.004), ("heavy", 0.004)):
+        adr = model.jnt_qposadr[model.body(name).jntadr[0]]
+        data.qpos[adr : adr + 3] = origin + R @ np.array([x, 0.0, half[2] + 0.0001])
+        mujoco.mju_mat2Quat(data.qpos[adr + 3 : adr + 7], R.reshape(-1))
+    for _ in range(150):
+        mujoco.mj_step(model, data)
+    assert np.abs(data.qvel).max() < 1e-3
+    s = SENSOR_LINKS.index(link)
+    shear = reader.read(data)[s, 1:]
+    # Taxel rows by hand: row r is centred at x = -L/2 + (r + 1/2) L / rows.
+    x = -pad.length_m / 2 + (np.arange(config.rows) + 0.5) * pad.length_m / config.rows
+    area = taxel_area(config, pad)
+    for name, rows in (("light", x < 0), ("heavy", x > 0)):
+        part = shear[:, rows].sum(axis=(1, 2)) * area
+        assert part[1] == pytest.approx(masses[name] * G * np.sin(tilt), rel=0.05), name
+        assert abs(part[0]) < 0.05 * masses[name] * G * np.sin(tilt)
