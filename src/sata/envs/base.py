@@ -194,11 +194,6 @@ class SataEnv(gym.Env):
 
     def _observation(self) -> dict[str, np.ndarray]:
         obs = self.robot.observation(self.config.cameras)
-        for f in FINGERS:  # TEMPORARY until the tactile image lands: depth only, 1 mm -> 255
-            key = f"observation.images.tactile_{f}"
-            if key not in obs:
-                d = np.clip(obs[f"observation.tactile_depth.{f}"] / 1e-3 * 255, 0, 255).astype(np.uint8)
-                obs[key] = np.stack([d, np.full_like(d, 128), np.full_like(d, 128)], axis=-1)
         return {k: obs[k] for k in self.observation_space}
 
     def render(self):
