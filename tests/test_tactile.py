@@ -244,7 +244,7 @@ def test_encoding_has_fixed_scales_and_round_trips():
     step = np.array([0.002 / 255, 5000 / 127, 5000 / 127])[:, None, None]
     assert np.all(np.abs(back - x) <= step / 2 + 1e-9)
     # TactileReader uses its pad config's scales.
-    assert TactilePadConfig().image == TactileImageConfig(depth_max_m=0.001, shear_max_pa=10_000.0)
+    assert TactilePadConfig().image == TactileImageConfig(depth_max_m=0.001, shear_max_pa=50_000.0)
 
 
 @pytest.mark.parametrize("shape", [(16, 16), (24, 12)])

@@ -37,9 +37,10 @@ class TactileImageConfig:
     """
 
     depth_max_m: float = 0.001  # a 1 mm imprint is full scale (a resting object reads about 0.4 to 0.7 mm)
-    # Shear traction (force on the pad per taxel area) at full scale: a 10 g box resting on a pad tilted 20 deg
-    # reads about 0.8 kPa, a point contact of a few tenths of a newton tens of kPa.
-    shear_max_pa: float = 10_000.0
+    # Shear traction (force on the pad per taxel area) at full scale: 1 N over 20 mm^2. Measured: a 10 g box
+    # resting on a pad tilted 20 deg peaks at 1.0 to 1.2 kPa; PINCH_POSE's edge-on pad contacts (2 to 3 taxels,
+    # about 1 N) reach 400 to 770 kPa and saturate.
+    shear_max_pa: float = 50_000.0
 
     def __post_init__(self):
         if self.depth_max_m <= 0 or self.shear_max_pa <= 0:
