@@ -74,7 +74,7 @@ class UsbInsertEnv(SataEnv):
         }
         for name, (pos, size) in walls.items():
             wg = port.add_geom(name=f"port_{name}", type=mujoco.mjtGeom.mjGEOM_BOX, pos=pos, size=size,
-                               rgba=[0.15, 0.15, 0.15, 1])  # fmt: skip
+                               rgba=[0.2, 0.45, 0.85, 1])  # fmt: skip
             wg.friction = [0.3, 0.005, 0.0001]
 
     def __init__(self, config: UsbInsertConfig | None = None, **kw):

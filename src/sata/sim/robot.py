@@ -127,10 +127,10 @@ def build_robot_spec(config: SimConfig, add_task: Callable[[mujoco.MjSpec], None
     head.mode = mujoco.mjtCamLight.mjCAMLIGHT_TARGETBODY
     head.targetbody = HAND_BASE_LINK
     head.fovy = 60.0
-    # Behind the knuckles on the back of the hand, looking past the fingertips toward the palmar side (where
-    # grasped objects are), the back of the hand up in the image.
-    wrist = spec.body(HAND_BASE_LINK).add_camera(name="wrist", pos=[-0.05, 0.0, 0.02])
-    wrist.quat = _look_quat(forward=(0.5, 0.0, 1.0), up=(-1.0, 0.0, 0.0))
+    # On the palmar side of the wrist, 6 cm out from the palm, looking along the fingers at the thumb-index
+    # pinch and past it (where held objects meet their targets); the back of the hand is up in the image.
+    wrist = spec.body(HAND_BASE_LINK).add_camera(name="wrist", pos=[0.06, -0.02, 0.0])
+    wrist.quat = _look_quat(forward=(-0.15, 0.1, 1.0), up=(-1.0, 0.0, 0.0))
     wrist.fovy = 90.0
     if add_task is not None:
         add_task(spec)
