@@ -256,6 +256,35 @@ def _run_experts(args: argparse.Namespace) -> int:
 
 
 # ------------------------------------------------------------------------------------------------
+# sata eval
+
+
+def _eval_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--policy", required=True, help="a LeRobot checkpoint: pretrained_model/ or a training output dir")
+    p.add_argument("--task", required=True, help="a registered task (sata.envs.TASKS)")
+    p.add_argument("--episodes", type=int, default=50, help="episodes, on evaluation seeds")
+    p.add_argument("--seed-start", type=int, default=0, help="offset into the evaluation seeds")
+    p.add_argument("--workers", type=int, default=1, help="processes (one policy and environment each)")
+    p.add_argument("--json", help="write the summary and per-episode records here (atomically)")
+    p.add_argument("--video", metavar="DIR", help="write mp4s (cameras + tactile) of the first episodes here")
+    p.add_argument("--videos", type=int, default=3, help="how many episodes --video records")
+    p.add_argument("--device", default="cpu")
+
+
+def _run_eval(args: argparse.Namespace) -> int:
+    from sata.eval.rollout import evaluate, format_summary
+
+    result = evaluate(args.policy, args.task, args.episodes, workers=args.workers, seed_start=args.seed_start,
+                      video_dir=args.video, n_videos=args.videos, device=args.device)  # fmt: skip
+    print(format_summary(result))
+    if args.json:
+        from sata.utils.io import atomic_write_json
+
+        print(f"wrote {atomic_write_json(args.json, result)}")
+    return 0
+
+
+# ------------------------------------------------------------------------------------------------
 # sata collect / sata render (recording and videos; sata.data, sata.viz)
 
 
@@ -341,6 +370,9 @@ COMMANDS: dict[str, Command] = {
         _run_experts,
     ),
     "urdf": Command("write, check or print the packaged hand URDF files", _urdf_arguments, _run_urdf),
+    "eval": Command(
+        "roll a LeRobot policy checkpoint out in a task: SR, FC, time with 95% intervals", _eval_arguments, _run_eval
+    ),
     "collect": Command("record expert episodes of a task into a LeRobot dataset", _collect_arguments, _run_collect),
     "render": Command("roll the expert of a task once and write an mp4", _render_arguments, _run_render),
 }

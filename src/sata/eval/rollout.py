@@ -1,0 +1,163 @@
+"""``sata eval``: roll a trained LeRobot policy out in a simulated task on evaluation seeds.
+
+Any LeRobot policy checkpoint works (a ``pretrained_model`` folder with ``config.json``, the safetensors weights
+and the processors): ours (``type: sata``) or stock ones (ACT, Diffusion Policy, ...). The observation is the
+task's (``docs/envs.md``): images (H, W, 3) uint8 become (1, 3, H, W) float in [0, 1] as LeRobot's datasets
+give them, the state (1, J) float32, plus the task string; the policy's own preprocessor (normalisation) and
+postprocessor (unnormalisation) are loaded from the checkpoint, exactly as ``lerobot-eval`` does.
+
+Episodes run on evaluation seeds (``sata.data.seeds.evaluation_seeds``, disjoint from every collection seed),
+spread over worker processes (one policy and one environment each). The result has success rate (SR),
+first-contact success rate (FC) and mean completion time over successes, each with a 95% interval
+(``sata.eval.stats``), and per-episode records; videos (cameras + tactile images) of the first episodes.
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing as mp
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sata.eval.stats import summarize
+
+
+def resolve_checkpoint(path: str | Path) -> Path:
+    """A ``pretrained_model`` folder from itself, a training output dir (its last checkpoint) or a step folder."""
+    p = Path(path)
+    candidates = [p, p / "pretrained_model", p / "checkpoints" / "last" / "pretrained_model"]
+    for c in candidates:
+        if (c / "config.json").is_file():
+            return c
+    raise FileNotFoundError(f"no LeRobot policy checkpoint (a folder with config.json) at {p}; looked in: "
+                            + ", ".join(str(c) for c in candidates))  # fmt: skip
+
+
+def load_policy(path: str | Path, device: str = "cpu"):
+    """(policy, preprocessor, postprocessor) of a LeRobot checkpoint; weights load from safetensors."""
+    from lerobot.configs.policies import PreTrainedConfig
+    from lerobot.policies.factory import get_policy_class, make_pre_post_processors
+
+    import lerobot_policy_sata  # noqa: F401  (registers the sata policy type with LeRobot)
+
+    path = resolve_checkpoint(path)
+    config = PreTrainedConfig.from_pretrained(path)
+    config.device = device
+    policy = get_policy_class(config.type).from_pretrained(path, config=config)
+    policy.eval()
+    overrides = {"device_processor": {"device": device}}
+    pre, post = make_pre_post_processors(config, pretrained_path=str(path), preprocessor_overrides=overrides)
+    return policy, pre, post
+
+
+def to_policy_batch(obs: dict[str, np.ndarray], task: str, image_keys=None) -> dict[str, Any]:
+    """One environment observation -> a LeRobot batch of one: images (1, 3, H, W) float in [0, 1]."""
+    import torch
+
+    batch: dict[str, Any] = {}
+    for key, value in obs.items():
+        t = torch.from_numpy(np.ascontiguousarray(value))
+        is_image = value.dtype == np.uint8 and value.ndim == 3
+        t = t.permute(2, 0, 1).float().div_(255.0) if is_image else t.float()  # (H, W, 3) -> (3, H, W)
+        batch[key] = t.unsqueeze(0)  # (1, ...)
+    batch["task"] = [task]
+    return batch
+
+
+def _episodes(args: tuple) -> list[dict]:
+    policy_path, task, seeds, device, video_dir, video_seeds, overrides = args
+    import torch
+
+    import sata  # noqa: F401  (MUJOCO_GL before mujoco)
+    from sata.envs import make
+
+    torch.set_num_threads(1)
+    policy, pre, post = load_policy(policy_path, device)
+    env = make(task, **(overrides or {}))
+    records = []
+    for seed in seeds:
+        obs, info = env.reset(seed=seed)
+        policy.reset()
+        frames = [] if seed in video_seeds else None
+        done, t0 = False, time.perf_counter()
+        while not done:
+            with torch.inference_mode():
+                action = post(policy.select_action(pre(to_policy_batch(obs, env.task_description))))
+            action = action.reshape(-1).cpu().numpy().astype(np.float32)
+            if frames is not None:
+                from sata.viz.video import compose_frame
+
+                frames.append(compose_frame(obs, labels=True))
+            obs, _, terminated, truncated, info = env.step(action)
+            done = terminated or truncated
+        record = {"seed": seed, "wall_s": time.perf_counter() - t0}
+        record.update({k: info[k] for k in ("is_success", "first_contact_success", "completion_time_s", "end_event",
+                                            "first_contact_time_s", "time_s")})  # fmt: skip
+        if frames is not None:
+            from sata.viz.video import compose_frame, write_video
+
+            frames.append(compose_frame(obs, labels=True))
+            out = Path(video_dir) / f"{task}_seed{seed}.mp4"
+            write_video(frames, out, env.fps)
+            record["video"] = str(out)
+        records.append(record)
+    env.close()
+    return records
+
+
+def evaluate(
+    policy_path: str | Path,
+    task: str,
+    episodes: int,
+    *,
+    workers: int = 1,
+    seed_start: int = 0,
+    video_dir: str | Path | None = None,
+    n_videos: int = 3,
+    device: str = "cpu",
+    env_overrides: dict | None = None,
+) -> dict:
+    """Rolls the policy out on ``episodes`` evaluation seeds; returns the summary and per-episode records."""
+    from sata.data.seeds import evaluation_seeds
+    from sata.envs import task_class
+
+    task_class(task)  # an unknown task lists the known ones
+    path = resolve_checkpoint(policy_path)
+    config = json.loads((path / "config.json").read_text())
+    seeds = evaluation_seeds(episodes, start=seed_start)
+    video_seeds = set(seeds[:n_videos]) if video_dir is not None else set()
+    workers = max(1, min(workers, len(seeds)))
+    jobs = [(str(path), task, seeds[i::workers], device, video_dir, video_seeds, env_overrides) for i in range(workers)]
+    t0 = time.perf_counter()
+    if workers == 1:
+        parts = [_episodes(jobs[0])]
+    else:
+        with mp.get_context("spawn").Pool(workers) as pool:
+            parts = pool.map(_episodes, jobs)
+    records = sorted((r for p in parts for r in p), key=lambda r: r["seed"])
+    return {
+        "task": task,
+        "policy_path": str(path),
+        "policy_type": config.get("type"),
+        "policy_method": config.get("method"),
+        "episodes": len(records),
+        "seeds": [seeds[0], seeds[-1]] if seeds else [],
+        "env_overrides": env_overrides or {},
+        "wall_s": time.perf_counter() - t0,
+        **summarize(records),
+        "episode_records": records,
+    }
+
+
+def format_summary(result: dict) -> str:
+    lo, hi = result["success_rate_ci"]
+    flo, fhi = result["first_contact_success_rate_ci"]
+    t = result["completion_time_s"]
+    time_s = "-" if t != t else f"{t:.2f} s"
+    return (f"{result['task']} ({result['policy_type']}"
+            + (f"/{result['policy_method']}" if result.get("policy_method") else "") + f"), {result['episodes']} "
+            f"episodes: SR {result['success_rate']:.2f} [{lo:.2f}, {hi:.2f}]  FC "
+            f"{result['first_contact_success_rate']:.2f} [{flo:.2f}, {fhi:.2f}]  time {time_s}")  # fmt: skip
