@@ -18,7 +18,13 @@ def _usb():
     return UsbInsertEnv
 
 
-REGISTRY: dict[str, Callable[[], type[SataEnv]]] = {"usb_insert": _usb}
+def _card():
+    from sata.envs.card_slide import CardSlideEnv
+
+    return CardSlideEnv
+
+
+REGISTRY: dict[str, Callable[[], type[SataEnv]]] = {"usb_insert": _usb, "card_slide": _card}
 TASKS: tuple[str, ...] = tuple(REGISTRY)
 
 

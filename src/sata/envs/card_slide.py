@@ -1,0 +1,297 @@
+"""``card_slide``: the thumb drags the top card of a deck around its corner to fan it to a target angle.
+
+Paper: "Task Design" (contact-rich, force-limited sliding). The thumb pad presses on the top card and drags it
+by friction along an arc about the card's pivot corner; too hard a press bends the card, losing the card's
+surface scatters the deck.
+
+- Table: a static box, top at ``TABLE_TOP_M``. Deck: a 91 x 66 mm block on a tilted support (a mocap body
+  ``deck``, visual support below it) whose frame has its origin at the centre of the deck's top surface, z its
+  outward normal, x its long axis (away from the arm's base when the deck's yaw is zero).
+- Top card: an 88 x 63 x 0.6 mm box, 2 g, on a hinge about the deck's normal at its corner (-44, -31.5) mm in
+  the deck frame (the pivot; the body ``card`` has its origin there, on the card's top surface, x along the
+  card and y across it). The hinge has Coulomb friction ``card_friction_nm`` and damping ``card_damping``: at
+  the press point (79 mm from the pivot) the pad must pull about 0.25 N tangentially, which with the pad's
+  friction (1.0) needs about that much normal force. Card-deck contact is filtered (parent and child).
+- Hand: ``CARD_POSE``, the thumb abducted with its pad facing away from the palm, the other fingers curled: every
+  other hand geom is at least 19 mm behind the pad's plane, so only the thumb can touch the card. The pad's
+  normal compliance is the thumb's servos' (kp 2 N m/rad: about 200 N/m at the pad, in series with the arm's
+  2000 N/m), so a press ``press_m`` beyond the surface sets the normal force (4 mm: about 0.8 N).
+- Randomised per episode: the arm's base (TaskConfig); the deck's position on the table (``deck_offset_m``),
+  yaw (``deck_yaw_rad``), height above the table (``deck_height_m`` +- ``deck_height_offset_m``, the pile's
+  thickness) and tilt (a random axis in the table plane, angle uniform in [0, ``deck_tilt_rad``]); the target fan
+  angle (``fan_deg`` +- ``fan_offset_deg``).
+- Success: the card's fan angle (its hinge angle) within ``fan_tol_deg`` of the target while the thumb no longer
+  touches the card (it has lifted off). Failures, checked every control step: ``bent`` (the thumb-card normal
+  force, the sum over their contacts at the end of the control step, above ``bend_force_n``); ``scattered``
+  (the thumb's pad centre outside the card's outline while the thumb touches the card, any hand geom touching
+  the deck, the table or the floor, a hand geom other than the thumb's touching the card, or the card fanned
+  more than ``overshoot_deg`` past the target: pushed off the deck). Contact (for first contact): a thumb geom
+  touches the card. Progress: the arc length (m) of the card's far corner, fan angle x 108 mm.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from sata.envs.base import SataEnv, TaskConfig, TaskEvents
+from sata.envs.experts import PoseServoExpert
+from sata.envs.grasp import hand_q
+from sata.robot import ARM_JOINTS, HAND_BASE_LINK
+
+CARD_HALF_M = (0.044, 0.0315, 0.0003)
+CARD_GAP_M = 0.0002  # between the deck's top and the card's bottom
+DECK_HALF_M = (0.0455, 0.033)
+DECK_PLATE_M = 0.006  # half thickness of the deck's collision block under the card
+PIVOT_M = (-CARD_HALF_M[0], -CARD_HALF_M[1])  # the card's pivot corner in the deck frame
+PRESS_IN_CARD_M = (0.074, 0.0315)  # the nominal press point in the card frame (from the pivot)
+CARD_RADIUS_M = 2 * math.hypot(CARD_HALF_M[0], CARD_HALF_M[1])  # pivot to the far corner
+TABLE_TOP_M = 0.15
+DECK_NOMINAL_XY_M = (0.2, 0.0)  # the deck's nominal centre in the arm base's nominal frame (world)
+# The pad's orientation in the card frame: z against the card's normal, x turned -30 deg about it, which puts
+# the palm between the pad and the arm's base (arm yaw near 0 at a deck yaw of 0).
+R_CARD_PAD = Rotation.from_euler("z", -30, degrees=True).as_matrix() @ np.diag([1.0, -1.0, -1.0])
+
+# The hand: thumb abducted and flexed at the CMC with its pad facing away from the palm, the other fingers
+# curled into a fist (a posture search over the thumb's joints; other geoms >= 19 mm behind the pad plane).
+CARD_POSE: dict[str, float] = {
+    "thumb_cmc_abd": 0.79, "thumb_cmc_flex": 1.10, "thumb_cmc_rot": -0.21, "thumb_mcp": -0.18, "thumb_ip": -0.20,
+    **{f"{f}_{j}": v for f in ("index", "middle", "ring") for j, v in
+       (("mcp_abd", 0.0), ("mcp_flex", 1.5), ("pip", 1.6), ("dip", 1.2))},
+    "little_mcp_abd": 0.0, "little_mcp_flex": 1.5, "little_pip": 1.4, "little_dip": 1.0,
+}  # fmt: skip
+
+
+@dataclass(frozen=True)
+class CardSlideConfig(TaskConfig):
+    episode_s: float = 10.0
+    # Deck: its centre at DECK_NOMINAL_XY_M plus a uniform offset (half-width, m), yaw, height and tilt.
+    deck_offset_m: float = 0.03
+    deck_yaw_rad: float = 0.4
+    deck_height_m: float = 0.04  # of the deck's top above the table
+    deck_height_offset_m: float = 0.006  # half-width
+    deck_tilt_rad: float = 0.21  # the largest tilt (about 12 deg); the angle is uniform in [0, it]
+    # The target fan angle (deg): nominal and half-width of the uniform offset; success tolerance.
+    fan_deg: float = 30.0
+    fan_offset_deg: float = 8.0
+    fan_tol_deg: float = 2.5
+    overshoot_deg: float = 10.0  # fanned this far past the target: the card is off the deck (scattered)
+    bend_force_n: float = 1.5  # thumb-card normal force above this bends the card
+    card_friction_nm: float = 0.015  # Coulomb friction of the card's hinge (N m)
+    card_damping: float = 0.02  # N m s / rad
+    card_mass_kg: float = 0.002
+
+
+class CardSlideEnv(SataEnv):
+    name = "card_slide"
+    task_description = "Slide the top card of the deck with the thumb to fan it to the target angle, pressing lightly."
+    config_class = CardSlideConfig
+
+    def add_objects(self, spec: mujoco.MjSpec) -> None:
+        c = self.config if hasattr(self, "config") else CardSlideConfig()
+        table = spec.worldbody.add_geom(name="table", type=mujoco.mjtGeom.mjGEOM_BOX, pos=[0.3, 0, TABLE_TOP_M / 2],
+                                        size=[0.25, 0.3, TABLE_TOP_M / 2], rgba=[0.55, 0.4, 0.3, 1])  # fmt: skip
+        table.friction = [0.5, 0.005, 0.0001]
+        deck = spec.worldbody.add_body(name="deck", pos=[0.2, 0, TABLE_TOP_M + c.deck_height_m], mocap=True)
+        deck.add_geom(name="deck_geom", type=mujoco.mjtGeom.mjGEOM_BOX, pos=[0, 0, -DECK_PLATE_M],
+                      size=[*DECK_HALF_M, DECK_PLATE_M], rgba=[0.9, 0.9, 0.85, 1])  # fmt: skip
+        # The tilted support (and the rest of the pile) reaching down into the table: visual only.
+        s = deck.add_geom(name="deck_support", type=mujoco.mjtGeom.mjGEOM_BOX, pos=[0, 0, -2 * DECK_PLATE_M - 0.04],
+                          size=[DECK_HALF_M[0] - 0.005, DECK_HALF_M[1] - 0.005, 0.04], rgba=[0.3, 0.3, 0.35, 1])  # fmt: skip
+        s.contype = s.conaffinity = 0
+        card = deck.add_body(name="card", pos=[*PIVOT_M, CARD_GAP_M + 2 * CARD_HALF_M[2]])
+        card.add_joint(name="card_hinge", type=mujoco.mjtJoint.mjJNT_HINGE, axis=[0, 0, 1], range=[-0.3, 1.4],
+                       frictionloss=c.card_friction_nm, damping=c.card_damping, armature=1e-5)  # fmt: skip
+        g = card.add_geom(name="card_geom", type=mujoco.mjtGeom.mjGEOM_BOX,
+                          pos=[CARD_HALF_M[0], CARD_HALF_M[1], -CARD_HALF_M[2]], size=list(CARD_HALF_M),
+                          mass=c.card_mass_kg, rgba=[0.85, 0.1, 0.1, 1])  # fmt: skip
+        g.friction = [0.8, 0.005, 0.0001]
+
+    def __init__(self, config: CardSlideConfig | None = None, **kw):
+        super().__init__(config, **kw)
+        m = self.model
+        self._card_geoms = self.body_geoms("card")
+        self._obstacles = self.body_geoms("deck") | {m.geom("table").id, m.geom("floor").id}
+        robot = {g for g in range(m.ngeom) if m.geom_contype[g] and m.geom_bodyid[g] not in
+                 (0, m.body("deck").id, m.body("card").id)}  # fmt: skip
+        self._thumb_geoms = {g for g in robot if m.body(m.geom_bodyid[g]).name.startswith("thumb_")}
+        self._robot_geoms = robot
+        self._deck_mocap = m.body("deck").mocapid[0]
+        self._hinge_q = m.jnt_qposadr[m.joint("card_hinge").id]
+        self._hinge_v = m.jnt_dofadr[m.joint("card_hinge").id]
+        self.q_hand_closed = hand_q(CARD_POSE)
+        # The pad in the palm with the thumb's servos at their targets (undeflected): the tool frame's belief.
+        self.robot.reset(self.q_hand_closed)
+        self.T_palm_pad_nominal = np.linalg.solve(self.body_pose(HAND_BASE_LINK), self.body_pose("thumb_tactile"))
+        self.normal_force_n = 0.0
+
+    # ---- the deck ------------------------------------------------------------------------------------
+    def nominal_deck(self, xy: np.ndarray | None = None, yaw: float = 0.0) -> np.ndarray:
+        """(4, 4) deck pose with no tilt at the nominal height (at ``xy``, ``yaw``; default the nominal)."""
+        T = np.eye(4)
+        T[:3, :3] = Rotation.from_euler("z", yaw).as_matrix()
+        T[:2, 3] = DECK_NOMINAL_XY_M if xy is None else xy
+        T[2, 3] = TABLE_TOP_M + self.config.deck_height_m
+        return T
+
+    def card_frame(self, T_world_deck: np.ndarray, angle: float) -> np.ndarray:
+        """(4, 4) pose of the card body (the pivot, on the card's top surface) fanned by ``angle`` rad."""
+        T = np.eye(4)
+        T[:3, :3] = Rotation.from_euler("z", angle).as_matrix()
+        T[:3, 3] = [*PIVOT_M, CARD_GAP_M + 2 * CARD_HALF_M[2]]
+        return T_world_deck @ T
+
+    def fan_angle(self) -> float:
+        return float(self.data.qpos[self._hinge_q])
+
+    def reset_task(self, rng: np.random.Generator) -> None:
+        c = self.config
+        xy = np.asarray(DECK_NOMINAL_XY_M) + rng.uniform(-1, 1, 2) * c.deck_offset_m
+        yaw = rng.uniform(-1, 1) * c.deck_yaw_rad
+        height = rng.uniform(-1, 1) * c.deck_height_offset_m
+        axis_angle = rng.uniform(0, 2 * np.pi)
+        tilt = rng.uniform(0, 1) * c.deck_tilt_rad
+        self.fan_target_rad = math.radians(c.fan_deg + rng.uniform(-1, 1) * c.fan_offset_deg)
+        self.deck_params = {"xy": xy.tolist(), "yaw": yaw, "height_offset": height, "tilt_axis": axis_angle,
+                            "tilt": tilt, "fan_target_rad": self.fan_target_rad}  # fmt: skip
+        T = self.nominal_deck(xy, yaw)
+        T[2, 3] += height
+        axis = np.array([math.cos(axis_angle), math.sin(axis_angle), 0.0])
+        T[:3, :3] = Rotation.from_rotvec(axis * tilt).as_matrix() @ T[:3, :3]
+        self.T_world_deck = T
+        self.T_world_deck_belief_blind = self.nominal_deck(xy, yaw)  # what vision gives: no tilt, no height
+        self.data.mocap_pos[self._deck_mocap] = T[:3, 3]
+        q = np.zeros(4)
+        mujoco.mju_mat2Quat(q, T[:3, :3].reshape(-1))
+        self.data.mocap_quat[self._deck_mocap] = q
+        self.data.qpos[self._hinge_q] = 0.0
+        self.data.qvel[self._hinge_v] = 0.0
+        # The robot starts with the pad 60 mm above the nominal deck's press point, the hand in CARD_POSE.
+        T_pad = self.pad_on_card(self.nominal_deck(), 0.0, 0.06)
+        q_arm = self.arm_q_for_palm(T_pad @ np.linalg.inv(self.T_palm_pad_nominal))
+        q = self.q_hand_closed.copy()
+        q[: len(ARM_JOINTS)] = q_arm
+        self.set_robot_q(q)
+        self.normal_force_n = 0.0
+        self._touched = False
+
+    def pad_on_card(self, T_world_deck: np.ndarray, angle: float, height_m: float) -> np.ndarray:
+        """(4, 4) pad pose at the press point of the card fanned by ``angle``, ``height_m`` above its surface."""
+        T = np.eye(4)
+        T[:3, :3] = R_CARD_PAD
+        T[:3, 3] = [*PRESS_IN_CARD_M, height_m]
+        return self.card_frame(T_world_deck, angle) @ T
+
+    # ---- events --------------------------------------------------------------------------------------
+    def _contacts(self) -> tuple[float, bool, bool, bool]:
+        """(thumb-card normal force N, thumb touches card, other hand geom touches card, hand touches obstacle)."""
+        m, d = self.model, self.data
+        force, thumb, other, obstacle = 0.0, False, False, False
+        f6 = np.zeros(6)
+        for k in range(d.ncon):
+            con = d.contact[k]
+            g1, g2 = con.geom1, con.geom2
+            for a, b in ((g1, g2), (g2, g1)):
+                if a in self._robot_geoms and b in self._card_geoms:
+                    if a in self._thumb_geoms:
+                        thumb = True
+                        mujoco.mj_contactForce(m, d, k, f6)
+                        force += f6[0]
+                    else:
+                        other = True
+                elif a in self._robot_geoms and b in self._obstacles:
+                    obstacle = True
+        return force, thumb, other, obstacle
+
+    def pad_in_card(self) -> np.ndarray:
+        """The pad centre in the card frame (m): inside the card for x in [0, 88 mm], y in [0, 63 mm]."""
+        return np.linalg.solve(self.body_pose("card"), np.r_[self.body_pose("thumb_tactile")[:3, 3], 1.0])[:3]
+
+    def evaluate(self) -> TaskEvents:
+        c = self.config
+        force, thumb, other, obstacle = self._contacts()
+        self.normal_force_n = force
+        self._touched |= thumb
+        angle = self.fan_angle()
+        p = self.pad_in_card()
+        off_card = not (0 <= p[0] <= 2 * CARD_HALF_M[0] and 0 <= p[1] <= 2 * CARD_HALF_M[1])
+        failure = None
+        if force > c.bend_force_n:
+            failure = "bent"
+        elif (thumb and off_card) or other or obstacle or angle > self.fan_target_rad + math.radians(c.overshoot_deg):
+            failure = "scattered"
+        success = self._touched and not thumb and abs(angle - self.fan_target_rad) <= math.radians(c.fan_tol_deg)
+        return TaskEvents(success=bool(success and failure is None), failure=failure, contact=thumb,
+                          progress_m=float(angle * CARD_RADIUS_M))  # fmt: skip
+
+    def task_state(self) -> dict:
+        return {**self.deck_params, "T_world_deck": self.T_world_deck.tolist(),
+                "T_world_base": self.T_world_base.tolist()}  # fmt: skip
+
+    def make_expert(self, blind: bool = False) -> PoseServoExpert:
+        return CardExpert(self, blind=blind)
+
+
+class CardExpert(PoseServoExpert):
+    """Hovers the pad over the press point, descends along the card's normal to ``press_m`` beyond its surface
+    (the thumb's compliance sets the force), drags the card around its pivot to the target angle (the command
+    leads the card's angle by at most ``lead_rad``, so a slipping card is not left behind), and lifts off.
+
+    Privileged: the true deck pose (tilt and height), re-read every step, and the card's fan angle. Blind: the
+    deck at its nominal height with no tilt (its position and yaw true, as vision would give them): touch is
+    what would tell the rest. Both use the undeflected pad-in-palm pose as the tool frame, so that the press
+    depth, not the thumb's deflection, is servoed."""
+
+    hover_m = 0.01
+    press_m = 0.004
+    descend_m_s = 0.015
+    fan_rad_s = 0.25
+    lead_rad = 0.05
+    release_rad = math.radians(0.5)  # lifts this short of the target: the card creeps on as the thumb unloads
+    settle_steps = 6
+
+    def reset(self) -> None:
+        super().reset()
+        self.phase = "approach"
+        self.height_m = self.hover_m
+        self.angle_cmd = 0.0
+        self.count = 0
+
+    def tool_in_palm(self) -> np.ndarray:
+        return self.env.T_palm_pad_nominal
+
+    def hand_target(self) -> np.ndarray:
+        return self.env.q_hand_closed[len(ARM_JOINTS) :]
+
+    def deck_belief(self) -> np.ndarray:
+        env = self.env
+        return env.T_world_deck_belief_blind if self.blind else env.T_world_deck
+
+    def target_tool(self) -> np.ndarray:
+        env = self.env
+        dt = env.dt_s
+        target = env.fan_target_rad
+        if self.phase == "approach":
+            T = env.pad_on_card(self.deck_belief(), self.angle_cmd, self.height_m)
+            if not self.reached(T, tol_m=0.001, tol_rad=0.03):
+                return T
+            self.phase = "descend"
+        if self.phase == "descend":
+            self.height_m = max(-self.press_m, self.height_m - self.descend_m_s * dt)
+            if self.height_m <= -self.press_m:
+                self.count += 1
+                if self.count >= self.settle_steps:
+                    self.phase, self.count = "drag", 0
+        elif self.phase == "drag":
+            angle = env.fan_angle()
+            # The command leads the card (the pad's tangential compliance lags it), never by more than lead_rad.
+            self.angle_cmd = min(self.angle_cmd + self.fan_rad_s * dt, angle + self.lead_rad, target + self.lead_rad)
+            if angle >= target - self.release_rad:
+                self.phase = "lift"
+        elif self.phase == "lift":
+            self.height_m = min(self.hover_m, self.height_m + self.descend_m_s * dt)
+        return env.pad_on_card(self.deck_belief(), self.angle_cmd, self.height_m)
