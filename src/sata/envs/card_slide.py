@@ -7,7 +7,7 @@ surface scatters the deck.
 - Table: a static box, top at ``TABLE_TOP_M``. Deck: a 91 x 66 mm block on a tilted support (a mocap body
   ``deck``, visual support below it) whose frame has its origin at the centre of the deck's top surface, z its
   outward normal, x its long axis (away from the arm's base when the deck's yaw is zero).
-- Top card: an 88 x 63 x 0.6 mm box, 2 g, on a hinge about the deck's normal at its corner (-44, -31.5) mm in
+- Top card: an 88 x 63 x 0.6 mm box, 2 g, on a hinge about the deck's normal at its corner (-44, 31.5) mm in
   the deck frame (the pivot; the body ``card`` has its origin there, on the card's top surface, x along the
   card and y across it). The hinge has Coulomb friction ``card_friction_nm`` and damping ``card_damping``: at
   the press point (79 mm from the pivot) the pad must pull about 0.25 N tangentially, which with the pad's
@@ -42,13 +42,14 @@ from sata.envs.base import SataEnv, TaskConfig, TaskEvents
 from sata.envs.experts import PoseServoExpert
 from sata.envs.grasp import hand_q
 from sata.robot import ARM_JOINTS, HAND_BASE_LINK
+from sata.sim.robot import PAD_CONTACT
 
 CARD_HALF_M = (0.044, 0.0315, 0.0003)
 CARD_GAP_M = 0.0002  # between the deck's top and the card's bottom
 DECK_HALF_M = (0.0455, 0.033)
 DECK_PLATE_M = 0.006  # half thickness of the deck's collision block under the card
-PIVOT_M = (-CARD_HALF_M[0], -CARD_HALF_M[1])  # the card's pivot corner in the deck frame
-PRESS_IN_CARD_M = (0.074, 0.0315)  # the nominal press point in the card frame (from the pivot)
+PIVOT_M = (-CARD_HALF_M[0], CARD_HALF_M[1])  # the card's pivot corner in the deck frame
+PRESS_IN_CARD_M = (0.074, -0.0315)  # the nominal press point in the card frame (from the pivot)
 CARD_RADIUS_M = 2 * math.hypot(CARD_HALF_M[0], CARD_HALF_M[1])  # pivot to the far corner
 TABLE_TOP_M = 0.15
 DECK_NOMINAL_XY_M = (0.2, 0.0)  # the deck's nominal centre in the arm base's nominal frame (world)
@@ -84,6 +85,7 @@ class CardSlideConfig(TaskConfig):
     card_friction_nm: float = 0.015  # Coulomb friction of the card's hinge (N m)
     card_damping: float = 0.02  # N m s / rad
     card_mass_kg: float = 0.002
+    card_mu: float = 1.0  # pad-card sliding friction
 
 
 class CardSlideEnv(SataEnv):
@@ -104,12 +106,16 @@ class CardSlideEnv(SataEnv):
                           size=[DECK_HALF_M[0] - 0.005, DECK_HALF_M[1] - 0.005, 0.04], rgba=[0.3, 0.3, 0.35, 1])  # fmt: skip
         s.contype = s.conaffinity = 0
         card = deck.add_body(name="card", pos=[*PIVOT_M, CARD_GAP_M + 2 * CARD_HALF_M[2]])
-        card.add_joint(name="card_hinge", type=mujoco.mjtJoint.mjJNT_HINGE, axis=[0, 0, 1], range=[-0.3, 1.4],
+        card.add_joint(name="card_hinge", type=mujoco.mjtJoint.mjJNT_HINGE, axis=[0, 0, -1], range=[-0.3, 1.4],
                        frictionloss=c.card_friction_nm, damping=c.card_damping, armature=1e-5)  # fmt: skip
         g = card.add_geom(name="card_geom", type=mujoco.mjtGeom.mjGEOM_BOX,
-                          pos=[CARD_HALF_M[0], CARD_HALF_M[1], -CARD_HALF_M[2]], size=list(CARD_HALF_M),
+                          pos=[CARD_HALF_M[0], -CARD_HALF_M[1], -CARD_HALF_M[2]], size=list(CARD_HALF_M),
                           mass=c.card_mass_kg, rgba=[0.85, 0.1, 0.1, 1])  # fmt: skip
-        g.friction = [0.8, 0.005, 0.0001]
+        # The card's contact parameters win over the pad's (priority): sliding friction only (condim 3), since
+        # with condim 6 the pad's tiny rolling friction shares the elliptic cone and the pad creeps at a
+        # tangential force far below mu N; the pad's softness (solref, solimp) is kept.
+        g.priority, g.condim, g.friction = 1, 3, [c.card_mu, 0.005, 0.0001]
+        g.solref, g.solimp = PAD_CONTACT["solref"], PAD_CONTACT["solimp"]
 
     def __init__(self, config: CardSlideConfig | None = None, **kw):
         super().__init__(config, **kw)
@@ -141,7 +147,7 @@ class CardSlideEnv(SataEnv):
     def card_frame(self, T_world_deck: np.ndarray, angle: float) -> np.ndarray:
         """(4, 4) pose of the card body (the pivot, on the card's top surface) fanned by ``angle`` rad."""
         T = np.eye(4)
-        T[:3, :3] = Rotation.from_euler("z", angle).as_matrix()
+        T[:3, :3] = Rotation.from_euler("z", -angle).as_matrix()  # the fan turns clockwise seen from above
         T[:3, 3] = [*PIVOT_M, CARD_GAP_M + 2 * CARD_HALF_M[2]]
         return T_world_deck @ T
 
@@ -208,7 +214,7 @@ class CardSlideEnv(SataEnv):
         return force, thumb, other, obstacle
 
     def pad_in_card(self) -> np.ndarray:
-        """The pad centre in the card frame (m): inside the card for x in [0, 88 mm], y in [0, 63 mm]."""
+        """The pad centre in the card frame (m): inside the card for x in [0, 88 mm], y in [-63, 0] mm."""
         return np.linalg.solve(self.body_pose("card"), np.r_[self.body_pose("thumb_tactile")[:3, 3], 1.0])[:3]
 
     def evaluate(self) -> TaskEvents:
@@ -218,7 +224,7 @@ class CardSlideEnv(SataEnv):
         self._touched |= thumb
         angle = self.fan_angle()
         p = self.pad_in_card()
-        off_card = not (0 <= p[0] <= 2 * CARD_HALF_M[0] and 0 <= p[1] <= 2 * CARD_HALF_M[1])
+        off_card = not (0 <= p[0] <= 2 * CARD_HALF_M[0] and -2 * CARD_HALF_M[1] <= p[1] <= 0)
         failure = None
         if force > c.bend_force_n:
             failure = "bent"
@@ -247,7 +253,7 @@ class CardExpert(PoseServoExpert):
     depth, not the thumb's deflection, is servoed."""
 
     hover_m = 0.01
-    press_m = 0.004
+    press_m = 0.003
     descend_m_s = 0.015
     fan_rad_s = 0.25
     lead_rad = 0.05
