@@ -81,7 +81,7 @@ class CardSlideConfig(TaskConfig):
     fan_offset_deg: float = 8.0
     fan_tol_deg: float = 2.5
     overshoot_deg: float = 10.0  # fanned this far past the target: the card is off the deck (scattered)
-    bend_force_n: float = 1.5  # thumb-card normal force above this bends the card
+    bend_force_n: float = 2.0  # thumb-card normal force above this bends the card
     card_friction_nm: float = 0.015  # Coulomb friction of the card's hinge (N m)
     card_damping: float = 0.02  # N m s / rad
     card_mass_kg: float = 0.002
