@@ -9,13 +9,21 @@ surface scatters the deck.
   outward normal, x its long axis (away from the arm's base when the deck's yaw is zero).
 - Top card: an 88 x 63 x 0.6 mm box, 2 g, on a hinge about the deck's normal at its corner (-44, 31.5) mm in
   the deck frame (the pivot; the body ``card`` has its origin there, on the card's top surface, x along the
-  card and y across it). The hinge has Coulomb friction ``card_friction_nm`` and damping ``card_damping``: at
-  the press point (79 mm from the pivot) the pad must pull about 0.25 N tangentially, which with the pad's
-  friction (1.0) needs about that much normal force. Card-deck contact is filtered (parent and child).
+  card, y across it, the card at y < 0). The fan angle is the hinge angle, positive clockwise seen from above
+  (so that the pad's press, whose compliance pushes it slightly tangentially, nudges the card forward, not
+  back). The hinge has Coulomb friction ``card_friction_nm`` and damping ``card_damping``: at the press point
+  (80 mm from the pivot) the pad must pull about 0.25 N tangentially, which with the pad-card friction
+  ``card_mu`` needs about that much normal force. The card's contact parameters take priority over the pad's:
+  sliding friction only (condim 3; with the pad's condim 6 its tiny rolling friction shares the elliptic cone
+  and the pad creeps across the card at a fraction of mu N). Card-deck contact is filtered (parent and child).
 - Hand: ``CARD_POSE``, the thumb abducted with its pad facing away from the palm, the other fingers curled: every
   other hand geom is at least 19 mm behind the pad's plane, so only the thumb can touch the card. The pad's
-  normal compliance is the thumb's servos' (kp 2 N m/rad: about 200 N/m at the pad, in series with the arm's
-  2000 N/m), so a press ``press_m`` beyond the surface sets the normal force (4 mm: about 0.8 N).
+  normal compliance is the thumb's servos' (kp 2 N m/rad, in series with the arm's 2000 N/m and the pad's soft
+  contact: about 280 N/m measured), so the expert's press depth beyond the surface sets the normal force. The
+  expert presses 3 mm (peak force about 1.1 N, 1.3 N at most); with the true deck pose it succeeds on 10/10
+  seeds at press depths from 1 to 5 mm (peaks 0.6-1.8 N), and fails at 0.5 mm (the card is not dragged) and
+  would bend the card beyond about 6 mm: a window a few millimetres wide, which the deck's tilt and height
+  (unknown to the blind expert) exceed.
 - Randomised per episode: the arm's base (TaskConfig); the deck's position on the table (``deck_offset_m``),
   yaw (``deck_yaw_rad``), height above the table (``deck_height_m`` +- ``deck_height_offset_m``, the pile's
   thickness) and tilt (a random axis in the table plane, angle uniform in [0, ``deck_tilt_rad``]); the target fan
@@ -102,8 +110,9 @@ class CardSlideEnv(SataEnv):
         deck.add_geom(name="deck_geom", type=mujoco.mjtGeom.mjGEOM_BOX, pos=[0, 0, -DECK_PLATE_M],
                       size=[*DECK_HALF_M, DECK_PLATE_M], rgba=[0.9, 0.9, 0.85, 1])  # fmt: skip
         # The tilted support (and the rest of the pile) reaching down into the table: visual only.
+        support_half = [DECK_HALF_M[0] - 0.005, DECK_HALF_M[1] - 0.005, 0.04]
         s = deck.add_geom(name="deck_support", type=mujoco.mjtGeom.mjGEOM_BOX, pos=[0, 0, -2 * DECK_PLATE_M - 0.04],
-                          size=[DECK_HALF_M[0] - 0.005, DECK_HALF_M[1] - 0.005, 0.04], rgba=[0.3, 0.3, 0.35, 1])  # fmt: skip
+                          size=support_half, rgba=[0.3, 0.3, 0.35, 1])  # fmt: skip
         s.contype = s.conaffinity = 0
         card = deck.add_body(name="card", pos=[*PIVOT_M, CARD_GAP_M + 2 * CARD_HALF_M[2]])
         card.add_joint(name="card_hinge", type=mujoco.mjtJoint.mjJNT_HINGE, axis=[0, 0, -1], range=[-0.3, 1.4],
