@@ -259,7 +259,8 @@ class CardExpert(PoseServoExpert):
     Privileged: the true deck pose (tilt and height), re-read every step, and the card's fan angle. Blind: the
     deck at its nominal height with no tilt (its position and yaw true, as vision would give them): touch is
     what would tell the rest. Both use the undeflected pad-in-palm pose as the tool frame, so that the press
-    depth, not the thumb's deflection, is servoed."""
+    depth, not the thumb's deflection, is servoed. Seeds 0-99: 100% success (first contact 100%, 4.2 s); blind
+    26% (38 bent, 36 timeouts where the tilted card fell away from the pad)."""
 
     hover_m = 0.01
     press_m = 0.003
