@@ -185,7 +185,8 @@ class SataEnv(gym.Env):
         success = self._success_step is not None
         return {
             "is_success": success,
-            "first_contact_success": success and self._first_contact_step is not None and not self._backed_off,
+            # A success with no contact before it (a clean insertion) has nothing to back off from: it counts.
+            "first_contact_success": success and not self._backed_off,
             "completion_time_s": self._success_step * self.dt_s if success else math.nan,
             "end_event": self._end_event,
             "first_contact_time_s": None if self._first_contact_step is None else self._first_contact_step * self.dt_s,
