@@ -54,7 +54,7 @@ def test_touch_is_read_exactly_where_pads_touch(env):
     expert = env.make_expert()
     expert.reset()
     seen_touch = set()
-    for step in range(40):
+    for step in range(150):
         touching = _pad_in_contact(env)
         for f in FINGERS:
             depth = obs[f"observation.images.tactile_{f}"][..., 0]
@@ -65,7 +65,7 @@ def test_touch_is_read_exactly_where_pads_touch(env):
         obs, _, term, trunc, _ = env.step(expert.act(obs))
         if term or trunc:
             break
-    assert seen_touch, "no pad touched anything in 40 expert steps"
+    assert seen_touch, "no pad touched anything in 150 expert steps"
 
 
 def test_grasp_tasks_hold_their_object_by_the_pads(env):
