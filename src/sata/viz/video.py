@@ -21,6 +21,10 @@ TACTILE_PREFIX = "observation.images.tactile_"
 SHEAR_ZERO = 128.0
 
 
+VIDEO_CAMERA_SCALE = 4
+"""Videos show 64 x 64 cameras at 256 x 256, so that the tactile tiles beside them get 3x enlarged."""
+
+
 def _resize_nearest(img: np.ndarray, height: int, width: int) -> np.ndarray:
     h, w = img.shape[:2]
     rows = (np.arange(height) * h // height).clip(0, h - 1)
@@ -58,11 +62,14 @@ def _label(img: np.ndarray, text: str) -> np.ndarray:
     return img
 
 
-def compose_frame(obs: dict, *, labels: bool = False, tactile_scale: int | None = None) -> np.ndarray:
+def compose_frame(
+    obs: dict, *, labels: bool = False, tactile_scale: int | None = None, camera_scale: int = 1
+) -> np.ndarray:
     """One (H, W, 3) uint8 picture of an observation.
 
-    Cameras (``observation.images.<name>``, in the order of ``obs``) are resized to the tallest camera's height
-    H and laid left to right. To their right, one row per tactile key (``observation.images.tactile_<finger>``):
+    Cameras (``observation.images.<name>``, in the order of ``obs``) are resized to ``camera_scale`` times the
+    tallest camera's height, H, and laid left to right (nearest neighbour, for videos a person can read).
+    To their right, one row per tactile key (``observation.images.tactile_<finger>``):
     its depth image, then its shear image, each enlarged ``s`` times, with ``s = max(1, H // (n * r))`` for n
     tactile images of at most r rows (``tactile_scale`` overrides it; with no camera, s makes r * s >= 64).
     The result is ``max(H, n * s * r)`` high and ``W_cameras + 2 * s * c`` wide (c: the most tactile columns);
@@ -73,7 +80,7 @@ def compose_frame(obs: dict, *, labels: bool = False, tactile_scale: int | None 
     tactile = [(k, np.asarray(v)) for k, v in obs.items() if k.startswith(TACTILE_PREFIX)]
     if not cams and not tactile:
         raise ValueError(f"no '{IMAGE_PREFIX}*' images in the observation (keys: {sorted(obs)})")
-    H = max((img.shape[0] for _, img in cams), default=0)
+    H = max((img.shape[0] for _, img in cams), default=0) * int(camera_scale)
     cam_tiles = []
     for key, img in cams:
         tile = _resize_nearest(img, H, max(1, round(img.shape[1] * H / img.shape[0])))
@@ -214,8 +221,12 @@ def render_episode(task: str, seed: int, out_path: str | Path, *, env_factory=No
         u = env.unwrapped
         expert = u.make_expert(blind=blind)
         with VideoWriter(out_path, u.fps) as writer:
-            info, steps, last = rollout(env, expert, seed, lambda obs, _: writer.add(compose_frame(obs, labels=labels)))
-            writer.add(compose_frame(last, labels=labels))
+
+            def add(obs, _):
+                writer.add(compose_frame(obs, labels=labels, camera_scale=VIDEO_CAMERA_SCALE))
+
+            info, steps, last = rollout(env, expert, seed, add)
+            writer.add(compose_frame(last, labels=labels, camera_scale=VIDEO_CAMERA_SCALE))
     finally:
         env.close()
     return {**info, "task": task, "seed": seed, "blind": blind, "steps": steps, "frames": writer.frames,
