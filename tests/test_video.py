@@ -8,7 +8,15 @@ import numpy as np
 import pytest
 from fake_env import expected_obs, factory
 
-from sata.viz.video import compose_frame, depth_image, pick_codec, render_episode, shear_image, write_video
+from sata.viz.video import (
+    VIDEO_CAMERA_SCALE,
+    compose_frame,
+    depth_image,
+    pick_codec,
+    render_episode,
+    shear_image,
+    write_video,
+)
 
 
 def decode(path):
@@ -94,7 +102,10 @@ def test_render_episode_of_the_fake_expert(tmp_path):
     assert info["is_success"] and info["end_event"] == "inserted" and info["seed"] == 4
     assert info["steps"] == 6 and info["frames"] == 7  # the first observation to the last
     decoded, _ = decode(tmp_path / "ep.mp4")
-    assert len(decoded) == 7 and decoded[0].shape == compose_frame(expected_obs(4, 0)).shape
+    # Two 8 x 8 cameras shown 4x: 32 x 64; two 8 x 6 tactile pads enlarged 32 // (2 * 8) = 2x, depth and shear
+    # side by side: 64 + 2 * 2 * 6 = 88 wide.
+    assert len(decoded) == 7 and decoded[0].shape == (32, 88, 3)
+    assert compose_frame(expected_obs(4, 0), camera_scale=VIDEO_CAMERA_SCALE).shape == (32, 88, 3)
 
 
 def test_cli_render(tmp_path, monkeypatch, capsys):
