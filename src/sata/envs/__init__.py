@@ -18,7 +18,13 @@ def _usb():
     return UsbInsertEnv
 
 
-REGISTRY: dict[str, Callable[[], type[SataEnv]]] = {"usb_insert": _usb}
+def _bulb():
+    from sata.envs.bulb_install import BulbInstallEnv
+
+    return BulbInstallEnv
+
+
+REGISTRY: dict[str, Callable[[], type[SataEnv]]] = {"usb_insert": _usb, "bulb_install": _bulb}
 TASKS: tuple[str, ...] = tuple(REGISTRY)
 
 
