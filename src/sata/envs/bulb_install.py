@@ -4,10 +4,12 @@ socket and turned until its thread engages.
 Paper: "Task Design" (bulb installation). The socket is a static fixture at a random pose; the bulb is held with
 a random tilt in the grasp, which touch reveals and vision barely does.
 
-- Bulb (frame ``bulb``: x its axis, pointing from the glass to the base; origin at the glass's centre), 8 g:
-  the glass, the grip region, is a capsule of radius 8 mm (16 mm across the pinch) with a 16 mm straight part
-  (x in [-16, 16] mm with the caps); a 5 mm-radius neck; the threaded base, a cylinder of radius 6 mm from
-  x = 18 mm to the base tip at x = ``BASE_TIP_X_M`` = 34 mm.
+- Bulb (frame ``bulb``: x its axis, pointing from the glass to the base; origin at the grip's centre), 8 g:
+  a flat-sided grip collar, the part the pinch holds, a 20 x 12 x 4 mm box (x along the axis, z its thickness,
+  across the pinch); the glass globe beyond it (a 10 mm-radius sphere at x = -18 mm, seen but not touched);
+  a 4 mm-radius neck; the threaded base, a cylinder of radius 6 mm from x = 14 mm to the base tip at
+  x = ``BASE_TIP_X_M`` = 30 mm. Its axis lies in the pad plane, 280 deg about the pinch normal from the pinch's
+  x (pointing sideways, away from the index's curl, where the fingers leave room for the socket).
 - Socket (frame ``socket``: x points into the bore, the mouth, i.e. the rim's face, at x = 0): a 12-sided bore
   of inscribed radius 6.5 mm (0.5 mm radial clearance), 14 mm deep, in 3 mm walls whose front faces form the
   rim. A base that arrives more than about 8 deg off the bore's axis, or off its centre, stops on the rim.
@@ -21,7 +23,7 @@ a random tilt in the grasp, which touch reveals and vision barely does.
 - Randomised per episode: the arm's base (TaskConfig), the bulb's pose in the grasp (its tilt about the pinch
   normal, the key randomisation, and offsets along and across its axis) and the socket's pose (position and
   direction of its axis around the nominal bulb axis).
-- Success: the thread turned by ``engage_turn_rad`` (a third of a turn) and the base tip at least at the
+- Success: the thread turned by ``engage_turn_rad`` (a quarter turn) and the base tip at least at the
   engaged depth (``seat_depth_m + thread_pitch_m * engage_turn_rad / (2 pi)``) less ``seat_tol_m``. Failure:
   ``dropped`` (the bulb moved more than 10 mm in the hand, or touched the floor). A jam on the rim, or a
   misaligned bulb whose thread never catches, ends in ``timeout``. Contact: any bulb geom touches the socket
@@ -46,8 +48,8 @@ from sata.sim.robot import PAD_CONTACT
 
 GRIP_HALF_M = (0.010, 0.006, 0.002)  # the flat grip: along the axis, across it in the pad plane, thickness
 GRIP_X_M = 0.0
-GLASS_RADIUS_M = 0.012
-GLASS_X_M = -0.020
+GLASS_RADIUS_M = 0.010
+GLASS_X_M = -0.018
 NECK_RADIUS_M = 0.004
 BASE_START_X_M = 0.014
 BASE_RADIUS_M = 0.006
@@ -62,7 +64,7 @@ WALL_M = 0.003
 @dataclass(frozen=True)
 class BulbInstallConfig(TaskConfig):
     episode_s: float = 10.0
-    # Bulb in the grasp: nominal offset of the glass's centre along the pinch x (m), then per episode uniform
+    # Bulb in the grasp: nominal offset of the grip's centre along the bulb's axis (m), then per episode uniform
     # offsets along and across the bulb's axis and a tilt of the axis about the pinch normal.
     grasp_x_m: float = 0.0
     grasp_offset_x_m: float = 0.003  # half-width, along the bulb's axis
@@ -119,7 +121,7 @@ class BulbInstallEnv(SataEnv):
         base = bulb.add_geom(name="bulb_base", type=cyl, quat=x_axis, pos=[0.5 * (BASE_START_X_M + BASE_TIP_X_M), 0, 0],
                              size=[BASE_RADIUS_M, 0.5 * (BASE_TIP_X_M - BASE_START_X_M), 0],
                              mass=0.35 * c.bulb_mass_kg, rgba=[0.7, 0.7, 0.72, 1])  # fmt: skip
-        base.friction = [0.3, 0.005, 0.0001]
+        base.friction = [0.05, 0.001, 0.0001]
         socket = spec.worldbody.add_body(name="socket", pos=[0.3, 0, 0.2], mocap=True)
         half_t = BORE_RADIUS_M * math.tan(math.pi / BORE_SIDES) + WALL_M  # tangential half-width, overlapping
         r = BORE_RADIUS_M + WALL_M / 2
@@ -130,15 +132,16 @@ class BulbInstallEnv(SataEnv):
             wg = socket.add_geom(name=f"socket_wall{k}", type=mujoco.mjtGeom.mjGEOM_BOX, quat=q.tolist(),
                                  pos=[BORE_DEPTH_M / 2, -r * math.sin(a), r * math.cos(a)],
                                  size=[BORE_DEPTH_M / 2, half_t, WALL_M / 2], rgba=[0.2, 0.2, 0.2, 1])  # fmt: skip
-            wg.friction = [0.3, 0.005, 0.0001]
+            wg.friction = [0.05, 0.001, 0.0001]
         socket.add_geom(name="socket_back", type=mujoco.mjtGeom.mjGEOM_BOX, pos=[BORE_DEPTH_M + WALL_M / 2, 0, 0],
                         size=[WALL_M / 2, BORE_RADIUS_M + WALL_M, BORE_RADIUS_M + WALL_M],
                         rgba=[0.2, 0.2, 0.2, 1])  # fmt: skip
         # The thread's floor: a kinematic disc inside the bore whose depth the environment sets.
         floor = spec.worldbody.add_body(name="socket_thread", pos=[0.3, 0, 0.2], mocap=True)
         fg = floor.add_geom(name="socket_thread_floor", type=mujoco.mjtGeom.mjGEOM_BOX, pos=[0.001, 0, 0],
-                            size=[0.001, BORE_RADIUS_M * 0.7, BORE_RADIUS_M * 0.7], rgba=[0.8, 0.6, 0.2, 1])  # fmt: skip
-        fg.friction = [0.1, 0.001, 0.0001]
+                            size=[0.001, 0.7 * BORE_RADIUS_M, 0.7 * BORE_RADIUS_M],
+                            rgba=[0.8, 0.6, 0.2, 1])  # fmt: skip
+        fg.friction = [0.05, 0.001, 0.0001]
 
     def __init__(self, config: BulbInstallConfig | None = None, **kw):
         super().__init__(config, **kw)
@@ -284,6 +287,7 @@ class BulbExpert(PoseServoExpert):
         # 0.5 mm of clearance. Leading each arm target by that lag keeps the bulb on the socket's axis.
         act = [env.model.actuator(n).id for n in ARM_JOINTS]
         self._lead_s = -env.model.actuator_biasprm[act, 2] / env.model.actuator_gainprm[act, 0]
+        self._T_tool_plan_inv = np.linalg.inv(self.tool_in_palm())
         # The aligned orientation closest to the believed current one: no needless spin about the axis.
         R_bulb = (env.palm_pose() @ self.tool_in_palm())[:3, :3]
         R_socket = env.T_world_socket[:3, :3]
@@ -296,10 +300,12 @@ class BulbExpert(PoseServoExpert):
 
     def act(self, obs=None) -> np.ndarray:
         q = super().act(obs)
-        q_arm = self.q_arm.copy()
+        # The lead follows the planned command through the in-hand pose at the start, not the per-step
+        # correction for the bulb's in-hand motion: leading that feedback would amplify it.
+        q_plan = self.env.arm_q_for_palm(self.T_cmd @ self._T_tool_plan_inv, q_near=self.q_arm)
         if self._q_prev is not None:
-            q[: len(ARM_JOINTS)] += self._lead_s * (q_arm - self._q_prev) / self.env.dt_s
-        self._q_prev = q_arm
+            q[: len(ARM_JOINTS)] += self._lead_s * (q_plan - self._q_prev) / self.env.dt_s
+        self._q_prev = q_plan
         return q
 
     def tool_in_palm(self) -> np.ndarray:
@@ -313,7 +319,7 @@ class BulbExpert(PoseServoExpert):
         return self.env.T_world_socket @ _rot_x(turn_rad) @ T
 
     def target_tool(self) -> np.ndarray:
-        env, c, dt = self.env, self.env.config, self.env.dt_s
+        c, dt = self.env.config, self.env.dt_s
         if self.phase == "approach":
             T_pre = self._bulb_at(self.pre_m)
             if not self.reached(T_pre, tol_m=0.0005, tol_rad=0.02):
