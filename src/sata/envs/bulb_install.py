@@ -46,14 +46,14 @@ from sata.envs.grasp import PINCH_OPEN, acquire_pinch, hand_q, object_in_palm, p
 from sata.robot import ARM_JOINTS
 from sata.sim.robot import PAD_CONTACT
 
-GRIP_HALF_M = (0.010, 0.006, 0.002)  # the flat grip: along the axis, across it in the pad plane, thickness
+GRIP_HALF_M = (0.013, 0.006, 0.002)  # the flat grip: along the axis, across it in the pad plane, thickness
 GRIP_X_M = 0.0
 GLASS_RADIUS_M = 0.010
-GLASS_X_M = -0.018
-NECK_RADIUS_M = 0.004
-BASE_START_X_M = 0.014
+GLASS_X_M = -0.021
+NECK_RADIUS_M = 0.003
+BASE_START_X_M = 0.018
 BASE_RADIUS_M = 0.006
-BASE_TIP_X_M = 0.030
+BASE_TIP_X_M = 0.034
 GRASP_AXIS_RAD = math.radians(280)  # direction of the bulb's axis in the pinch's x-y plane
 BORE_RADIUS_M = 0.0065  # inscribed radius of the 12-sided bore: 0.5 mm radial clearance
 BORE_DEPTH_M = 0.014
