@@ -58,6 +58,8 @@ GRASP_AXIS_RAD = math.radians(280)  # direction of the bulb's axis in the pinch'
 BORE_RADIUS_M = 0.0065  # inscribed radius of the 12-sided bore: 0.5 mm radial clearance
 BORE_DEPTH_M = 0.014
 BORE_SIDES = 12
+RIM_M = 0.001  # depth of the rim's lip
+RIM_RADIUS_M = 0.007  # inscribed radius of the lip's opening
 WALL_M = 0.003
 
 
@@ -123,16 +125,23 @@ class BulbInstallEnv(SataEnv):
                              mass=0.35 * c.bulb_mass_kg, rgba=[0.7, 0.7, 0.72, 1])  # fmt: skip
         base.friction = [0.05, 0.001, 0.0001]
         socket = spec.worldbody.add_body(name="socket", pos=[0.3, 0, 0.2], mocap=True)
-        half_t = BORE_RADIUS_M * math.tan(math.pi / BORE_SIDES) + WALL_M  # tangential half-width, overlapping
-        r = BORE_RADIUS_M + WALL_M / 2
-        for k in range(BORE_SIDES):
-            a = 2 * math.pi * k / BORE_SIDES
-            q = np.zeros(4)
-            mujoco.mju_axisAngle2Quat(q, [1.0, 0, 0], a)
-            wg = socket.add_geom(name=f"socket_wall{k}", type=mujoco.mjtGeom.mjGEOM_BOX, quat=q.tolist(),
-                                 pos=[BORE_DEPTH_M / 2, -r * math.sin(a), r * math.cos(a)],
-                                 size=[BORE_DEPTH_M / 2, half_t, WALL_M / 2], rgba=[0.2, 0.2, 0.2, 1])  # fmt: skip
-            wg.friction = [0.05, 0.001, 0.0001]
+        # The bore's walls (smooth) behind the rim: a lip of rubbery friction whose face is the socket's mouth,
+        # its opening 0.5 mm wider than the bore, so only a base that arrives off the axis lands on it.
+        outer = BORE_RADIUS_M + WALL_M
+        rings = {"wall": (BORE_RADIUS_M, RIM_M, BORE_DEPTH_M, [0.05, 0.001, 0.0001]),
+                 "rim": (RIM_RADIUS_M, 0.0, RIM_M, [1.0, 0.005, 0.0001])}  # fmt: skip
+        for kind, (r_in, x0, x1, friction) in rings.items():
+            half_t = r_in * math.tan(math.pi / BORE_SIDES) + (outer - r_in)  # tangential half-width, overlapping
+            r = 0.5 * (r_in + outer)
+            for k in range(BORE_SIDES):
+                a = 2 * math.pi * k / BORE_SIDES
+                q = np.zeros(4)
+                mujoco.mju_axisAngle2Quat(q, [1.0, 0, 0], a)
+                wg = socket.add_geom(name=f"socket_{kind}{k}", type=mujoco.mjtGeom.mjGEOM_BOX, quat=q.tolist(),
+                                     pos=[0.5 * (x0 + x1), -r * math.sin(a), r * math.cos(a)],
+                                     size=[0.5 * (x1 - x0), half_t, 0.5 * (outer - r_in)],
+                                     rgba=[0.2, 0.2, 0.2, 1] if kind == "wall" else [0.5, 0.3, 0.2, 1])  # fmt: skip
+                wg.friction = friction
         socket.add_geom(name="socket_back", type=mujoco.mjtGeom.mjGEOM_BOX, pos=[BORE_DEPTH_M + WALL_M / 2, 0, 0],
                         size=[WALL_M / 2, BORE_RADIUS_M + WALL_M, BORE_RADIUS_M + WALL_M],
                         rgba=[0.2, 0.2, 0.2, 1])  # fmt: skip
