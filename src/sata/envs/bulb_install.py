@@ -5,17 +5,19 @@ Paper: "Task Design" (bulb installation). The socket is a static fixture at a ra
 a random tilt in the grasp, which touch reveals and vision barely does.
 
 - Bulb (frame ``bulb``: x its axis, pointing from the glass to the base; origin at the grip's centre), 8 g:
-  a flat-sided grip collar, the part the pinch holds, a 20 x 12 x 4 mm box (x along the axis, z its thickness,
-  across the pinch); the glass globe beyond it (a 10 mm-radius sphere at x = -18 mm, seen but not touched);
-  a 4 mm-radius neck; the threaded base, a cylinder of radius 6 mm from x = 14 mm to the base tip at
-  x = ``BASE_TIP_X_M`` = 30 mm. Its axis lies in the pad plane, 280 deg about the pinch normal from the pinch's
-  x (pointing sideways, away from the index's curl, where the fingers leave room for the socket).
-- Socket (frame ``socket``: x points into the bore, the mouth, i.e. the rim's face, at x = 0): a 12-sided bore
-  of inscribed radius 6.5 mm (0.5 mm radial clearance), 14 mm deep, in 3 mm walls whose front faces form the
-  rim. A base that arrives more than about 8 deg off the bore's axis, or off its centre, stops on the rim.
+  a flat-sided grip collar, the part the pinch holds, a 26 x 12 x 4 mm box (x along the axis, z its thickness,
+  across the pinch); the glass globe beyond it (a 10 mm-radius sphere at x = -21 mm, seen but not touched);
+  a 3 mm-radius neck; the threaded base, a cylinder of radius 6 mm from x = 18 mm to the base tip at
+  x = ``BASE_TIP_X_M`` = 34 mm. Its axis lies in the pad plane, 280 deg about the pinch normal from the pinch's
+  x (sideways, away from the index's curl, where the fingers leave room for the socket).
+- Socket (frame ``socket``: x points into the bore, the mouth at x = 0): a 12-sided bore of inscribed radius
+  6.5 mm (0.5 mm radial clearance), 14 mm deep, in 3 mm walls of low friction (0.05, a smooth shell), behind a
+  1 mm-deep lip, the rim, of high friction (1.0) whose opening is 7 mm in radius. A base that arrives more than
+  about 1 mm off the axis (a tilt of about 2 deg at the base tip is 1.2 mm) lands on the lip and sticks there:
+  it jams on the rim.
 - Thread (modelled in the environment): the bore's floor is a separate kinematic (mocap) disc, first at the seat
   depth ``seat_depth_m`` (8 mm). Each control step, while the bulb is *seated* (its base tip within
-  ``seat_tol_m`` of the floor) and *aligned* (its axis within ``align_tol_rad`` of the socket's), its rotation
+  ``seat_tol_m`` of the floor's face) and *aligned* (its axis within ``align_tol_rad`` of the socket's), its rotation
   about the socket axis during the step is added to the thread's turn (screwing in is positive about the
   socket's x, i.e. clockwise seen from behind the bulb; the turn is clipped at 0). The floor's depth is
   ``seat_depth_m + thread_pitch_m * turn / (2 pi)``, so the bulb can go deeper only while it is turned; turning
@@ -23,8 +25,9 @@ a random tilt in the grasp, which touch reveals and vision barely does.
 - Randomised per episode: the arm's base (TaskConfig), the bulb's pose in the grasp (its tilt about the pinch
   normal, the key randomisation, and offsets along and across its axis) and the socket's pose (position and
   direction of its axis around the nominal bulb axis).
-- Success: the thread turned by ``engage_turn_rad`` (a quarter turn) and the base tip at least at the
-  engaged depth (``seat_depth_m + thread_pitch_m * engage_turn_rad / (2 pi)``) less ``seat_tol_m``. Failure:
+- Success: the thread turned by ``engage_turn_rad`` (a quarter turn) and the base tip, inside the bore, at
+  least at the engaged depth (``seat_depth_m + thread_pitch_m * engage_turn_rad / (2 pi)`` = 9.5 mm; it
+  rests at about 8.6 mm on the floor before any turn). Failure:
   ``dropped`` (the bulb moved more than 10 mm in the hand, or touched the floor). A jam on the rim, or a
   misaligned bulb whose thread never catches, ends in ``timeout``. Contact: any bulb geom touches the socket
   (walls or floor). Progress (for first contact): the base tip's depth along the socket axis, which a good
@@ -78,9 +81,9 @@ class BulbInstallConfig(TaskConfig):
     socket_tilt_rad: float = 0.26  # half-width of each of two tilts of the socket axis (about 15 deg)
     # Thread.
     seat_depth_m: float = 0.008  # depth of the base tip on the floor before any turn
-    seat_tol_m: float = 0.0007  # the base tip this close to the floor counts as seated
+    seat_tol_m: float = 0.0005  # the base tip this close to the floor counts as seated
     align_tol_rad: float = 0.061  # 3.5 deg between the bulb's and the socket's axes
-    thread_pitch_m: float = 0.004  # advance per full turn
+    thread_pitch_m: float = 0.006  # advance per full turn: a quarter turn advances 1.5 mm
     engage_turn_rad: float = math.pi / 2  # a quarter turn engages the thread
     bulb_mass_kg: float = 0.008
 
@@ -151,6 +154,7 @@ class BulbInstallEnv(SataEnv):
                             size=[0.001, 0.7 * BORE_RADIUS_M, 0.7 * BORE_RADIUS_M],
                             rgba=[0.8, 0.6, 0.2, 1])  # fmt: skip
         fg.friction = [0.05, 0.001, 0.0001]
+        fg.solref = [0.005, 1.0]  # stiff: the base sits on it, not in it
 
     def __init__(self, config: BulbInstallConfig | None = None, **kw):
         super().__init__(config, **kw)
@@ -254,7 +258,7 @@ class BulbInstallEnv(SataEnv):
         self._update_thread()  # takes effect from the next control step
         p = self.tip_in_socket()
         inside = math.hypot(p[1], p[2]) < BORE_RADIUS_M
-        success = inside and self.turn_rad >= c.engage_turn_rad and p[0] >= self.engaged_depth() - c.seat_tol_m
+        success = inside and self.turn_rad >= c.engage_turn_rad and p[0] >= self.engaged_depth()
         moved = np.linalg.norm(object_in_palm(self, "bulb")[:3, 3] - self.T_palm_bulb_start[:3, 3])
         failure = None
         if moved > 0.01 or self.geoms_in_contact(self._bulb_geoms, self._floor):
