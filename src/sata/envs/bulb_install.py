@@ -2,7 +2,7 @@
 socket and turned until its thread engages.
 
 Paper: "Task Design" (bulb installation). The socket is a static fixture at a random pose; the bulb is held with
-a random tilt in the grasp, which touch reveals and vision barely does.
+a random tilt in the grasp, which touch reveals.
 
 - Bulb (frame ``bulb``: x its axis, pointing from the glass to the base; origin at the grip's centre), 8 g:
   a flat-sided grip collar, the part the pinch holds, a 26 x 12 x 4 mm box (x along the axis, z its thickness,
