@@ -6,7 +6,7 @@ a random tilt in the grasp, which touch reveals.
 
 - Bulb (frame ``bulb``: x its axis, pointing from the glass to the base; origin at the grip's centre), 8 g:
   a flat-sided grip collar, the part the pinch holds, a 26 x 12 x 4 mm box (x along the axis, z its thickness,
-  across the pinch); the glass globe beyond it (a 10 mm-radius sphere at x = -21 mm, seen but not touched);
+  across the pinch); the glass globe beyond it (an 11 mm-radius sphere at x = -26 mm, seen but not touched);
   a 3 mm-radius neck; the threaded base, a cylinder of radius 6 mm from x = 18 mm to the base tip at
   x = ``BASE_TIP_X_M`` = 34 mm. Its axis lies in the pad plane, 280 deg about the pinch normal from the pinch's
   x (sideways, away from the index's curl, where the fingers leave room for the socket).
@@ -51,8 +51,8 @@ from sata.sim.robot import PAD_CONTACT
 
 GRIP_HALF_M = (0.013, 0.006, 0.002)  # the flat grip: along the axis, across it in the pad plane, thickness
 GRIP_X_M = 0.0
-GLASS_RADIUS_M = 0.010
-GLASS_X_M = -0.021
+GLASS_RADIUS_M = 0.011
+GLASS_X_M = -0.026
 NECK_RADIUS_M = 0.003
 BASE_START_X_M = 0.018
 BASE_RADIUS_M = 0.006
