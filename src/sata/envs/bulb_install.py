@@ -1,5 +1,5 @@
-"""``bulb_install``: a light bulb pinched by its glass between thumb and index, pushed perpendicular into a
-socket and turned until its thread engages.
+"""``bulb_install``: a light bulb pinched by its flat grip collar between thumb and index, pushed along its axis
+into a socket and turned until its thread engages.
 
 Paper: "Task Design" (bulb installation). The socket is a static fixture at a random pose; the bulb is held with
 a random tilt in the grasp, which touch reveals.
@@ -22,16 +22,18 @@ a random tilt in the grasp, which touch reveals.
   socket's x, i.e. clockwise seen from behind the bulb; the turn is clipped at 0). The floor's depth is
   ``seat_depth_m + thread_pitch_m * turn / (2 pi)``, so the bulb can go deeper only while it is turned; turning
   while misaligned or unseated slips and does nothing.
-- Randomised per episode: the arm's base (TaskConfig), the bulb's pose in the grasp (its tilt about the pinch
-  normal, the key randomisation, and offsets along and across its axis) and the socket's pose (position and
-  direction of its axis around the nominal bulb axis).
+- Randomised per episode: the arm's base (TaskConfig); the bulb's pose in the grasp: its tilt about the pinch
+  normal, the key randomisation (uniform +-12 deg commanded; the grasp settles to within about 10 deg of the
+  nominal), and offsets along (+-3 mm) and across (+-2 mm) its axis; the socket's pose: its mouth 40 mm
+  beyond the nominal base tip, +-10 mm laterally, its axis tilted by up to +-15 deg about two axes.
 - Success: the thread turned by ``engage_turn_rad`` (a quarter turn) and the base tip, inside the bore, at
   least at the engaged depth (``seat_depth_m + thread_pitch_m * engage_turn_rad / (2 pi)`` = 9.5 mm; it
   rests at about 8.6 mm on the floor before any turn). Failure:
   ``dropped`` (the bulb moved more than 10 mm in the hand, or touched the floor). A jam on the rim, or a
   misaligned bulb whose thread never catches, ends in ``timeout``. Contact: any bulb geom touches the socket
-  (walls or floor). Progress (for first contact): the base tip's depth along the socket axis, which a good
-  attempt only increases (in through the bore, then deeper as the thread turns).
+  (walls, rim or floor). Progress (for first contact): the base tip's depth along the socket axis, which a good
+  attempt only increases (in through the bore, then deeper as the thread turns); first-contact success is
+  success without it falling back more than 2 mm after the first contact (TaskConfig.backoff_m).
 """
 
 from __future__ import annotations
