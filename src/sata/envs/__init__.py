@@ -24,7 +24,14 @@ def _card():
     return CardSlideEnv
 
 
-REGISTRY: dict[str, Callable[[], type[SataEnv]]] = {"usb_insert": _usb, "card_slide": _card}
+def _bulb():
+    from sata.envs.bulb_install import BulbInstallEnv
+
+    return BulbInstallEnv
+
+
+# In the paper's order: bimanual USB-C mating, bulb installation, card sliding.
+REGISTRY: dict[str, Callable[[], type[SataEnv]]] = {"usb_insert": _usb, "bulb_install": _bulb, "card_slide": _card}
 TASKS: tuple[str, ...] = tuple(REGISTRY)
 
 

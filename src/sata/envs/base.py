@@ -24,6 +24,8 @@ from sata.envs.arm import arm_q_for_palm, palm_in_world
 from sata.robot import ARM_JOINTS, FINGERS, HAND_BASE_LINK, ROBOT_JOINTS, SENSOR_LINKS, hand_urdf_path
 from sata.sim.robot import SimConfig, SimRobot
 
+STATE_MARGIN = 0.05  # rad or m beyond the joint ranges that observation.state's space allows (soft limits)
+
 
 @dataclass(frozen=True)
 class TaskConfig:
@@ -102,7 +104,11 @@ class SataEnv(gym.Env):
         self.action_space = gym.spaces.Box(self.joint_low, self.joint_high, dtype=np.float32)
         H, W = config.sim.camera_hw
         R, C = config.sim.tactile.rows, config.sim.tactile.cols
-        spaces = {"observation.state": gym.spaces.Box(self.joint_low, self.joint_high, dtype=np.float32)}
+        # MuJoCo's joint limits are soft: a joint can sit a hair beyond its range under load.
+        margin = np.float32(STATE_MARGIN)
+        spaces = {
+            "observation.state": gym.spaces.Box(self.joint_low - margin, self.joint_high + margin, dtype=np.float32)
+        }
         for cam in config.cameras:
             spaces[f"observation.images.{cam}"] = gym.spaces.Box(0, 255, (H, W, 3), dtype=np.uint8)
         for f in FINGERS:
