@@ -7,6 +7,8 @@ import re
 import subprocess
 import sys
 
+import pytest
+
 from sata.cli import main
 
 
@@ -70,3 +72,31 @@ def test_bench_policy_writes_a_row_per_method(tmp_path, capsys):
         assert set(r) == {"method", "params", "train_step_ms", "infer_ms"} and r["params"] > 0
     assert result["rows"][1]["params"] > result["rows"][0]["params"]  # FiLM and the Fourier encoder
     assert "sata_over_tactile_flat_train" in result["ratios"]
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["experts", "--task", "nope"],
+        ["eval", "--policy", "x", "--task", "nope"],
+        ["bench", "sim", "--tasks", "nope"],
+        ["render", "--task", "nope", "--seed", "0", "--out", "x.mp4"],
+    ],
+)
+def test_unknown_task_lists_the_known_ones(argv, capsys):
+    from sata.envs import TASKS
+
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert "'nope'" in err and all(t in err for t in TASKS)
+
+
+def test_experts_writes_rates_for_both_experts(tmp_path, capsys):
+    out = tmp_path / "experts.json"
+    assert main(["experts", "--task", "usb_insert", "--episodes", "2", "--json", str(out)]) == 0
+    report = json.loads(out.read_text())
+    assert report["task"] == "usb_insert" and len(report["expert_episodes"]) == 2
+    assert [e["seed"] for e in report["blind_episodes"]] == [0, 1]
+    ok = sum(e["is_success"] for e in report["expert_episodes"])
+    assert report["expert_success_rate"] == ok / 2
+    assert {"blind_success_rate", "expert_first_contact_success_rate", "expert_completion_time_s"} <= set(report)

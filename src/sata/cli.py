@@ -172,10 +172,12 @@ def _run_bench(args: argparse.Namespace) -> int:
         return 0
     if args.bench == "sim":
         from sata.bench import sim
-        from sata.envs import TASKS, task_class
+        from sata.envs import TASKS
 
         for t in args.tasks or []:
-            task_class(t)  # an unknown name lists the known tasks
+            if error := _known_task_or_exit(t):
+                print(f"error: {error}", file=sys.stderr)
+                return 2
         result = sim.run(args.tasks or list(TASKS), args.steps)
         print(sim.format_table(result))
         if args.json:
@@ -242,10 +244,11 @@ def _experts_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _run_experts(args: argparse.Namespace) -> int:
-    from sata.envs import task_class
+    if error := _known_task_or_exit(args.task):
+        print(f"error: {error}", file=sys.stderr)
+        return 2
     from sata.eval.experts import experts_report, format_report
 
-    task_class(args.task)  # an unknown name lists the known tasks
     report = experts_report(args.task, args.episodes, workers=args.workers, seed_start=args.seed_start)
     print(format_report(report))
     if args.json:
@@ -272,6 +275,9 @@ def _eval_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _run_eval(args: argparse.Namespace) -> int:
+    if error := _known_task_or_exit(args.task):
+        print(f"error: {error}", file=sys.stderr)
+        return 2
     from sata.eval.rollout import evaluate, format_summary
 
     result = evaluate(args.policy, args.task, args.episodes, workers=args.workers, seed_start=args.seed_start,
@@ -305,7 +311,7 @@ def _collect_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--task", required=True, help="task name (see sata.envs.TASKS)")
     p.add_argument("--episodes", type=int, required=True, help="number of successful episodes to record")
     p.add_argument("--out", required=True, help="dataset folder (LeRobot v3); rerun the same command to resume")
-    p.add_argument("--blind", action="store_true", help="the expert without its tactile feedback")
+    p.add_argument("--blind", action="store_true", help="the blind expert (assumes the nominal in-hand pose)")
     p.add_argument("--seed-start", type=int, default=0, help="first collection seed (default: 0)")
     p.add_argument("--camera-video", action="store_true", help="store camera images as mp4 (tactile stays PNG)")
     p.add_argument("--repo-id", help="LeRobot repo id (default: local/sata_<task>)")
@@ -342,7 +348,7 @@ def _render_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--task", required=True, help="task name (see sata.envs.TASKS)")
     p.add_argument("--seed", type=int, required=True, help="episode seed")
     p.add_argument("--out", required=True, help="the mp4 file to write")
-    p.add_argument("--blind", action="store_true", help="the expert without its tactile feedback")
+    p.add_argument("--blind", action="store_true", help="the blind expert (assumes the nominal in-hand pose)")
 
 
 def _run_render(args: argparse.Namespace) -> int:
