@@ -47,7 +47,7 @@ from scipy.spatial.transform import Rotation
 
 from sata.envs.base import SataEnv, TaskConfig, TaskEvents
 from sata.envs.experts import PoseServoExpert
-from sata.envs.grasp import PINCH_OPEN, acquire_pinch, hand_q, object_in_palm, pinch_frame
+from sata.envs.grasp import grasp_in_pinch, object_in_palm
 from sata.robot import ARM_JOINTS
 from sata.sim.robot import PAD_CONTACT
 
@@ -88,12 +88,6 @@ class BulbInstallConfig(TaskConfig):
     thread_pitch_m: float = 0.006  # advance per full turn: a quarter turn advances 1.5 mm
     engage_turn_rad: float = math.pi / 2  # a quarter turn engages the thread
     bulb_mass_kg: float = 0.008
-
-
-def _rot_z(a: float) -> np.ndarray:
-    T = np.eye(4)
-    T[:3, :3] = Rotation.from_euler("z", a).as_matrix()
-    return T
 
 
 def _rot_x(a: float) -> np.ndarray:
@@ -178,19 +172,10 @@ class BulbInstallEnv(SataEnv):
 
     def _grasp(self, offset: np.ndarray) -> np.ndarray:
         """Acquires the bulb at ``offset`` = (dx m, dy m, tilt rad) in the pinch; returns the nominal bulb pose."""
-        self.robot.reset()
-        q_arm = np.zeros(len(self.joint_names))
-        q_open, q_closed = hand_q(PINCH_OPEN["8mm"], q_arm), hand_q({}, q_arm)
-        self.set_robot_q(q_open)
         T_nominal = np.eye(4)
         T_nominal[:3, :3] = Rotation.from_euler("z", GRASP_AXIS_RAD).as_matrix()
         T_nominal[:3, 3] = T_nominal[:3, 0] * self.config.grasp_x_m
-        T = T_nominal @ _rot_z(offset[2])
-        T[:3, 3] += T[:3, :2] @ offset[:2]
-        T_world_nominal = pinch_frame(self) @ T_nominal
-        acquire_pinch(self, "bulb", "bulb_free", T, q_open, q_closed)
-        self.q_hand_closed = q_closed
-        return T_world_nominal
+        return grasp_in_pinch(self, "bulb", "bulb_free", T_nominal, offset)
 
     def reset_task(self, rng: np.random.Generator) -> None:
         c = self.config

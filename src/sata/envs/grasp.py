@@ -78,3 +78,23 @@ def acquire_pinch(
 def object_in_palm(env, body: str) -> np.ndarray:
     """(4, 4) pose of ``body`` in the palm (hand) frame: the in-hand pose (privileged)."""
     return np.linalg.solve(env.body_pose(HAND_BASE_LINK), env.body_pose(body))
+
+
+def grasp_in_pinch(env, body: str, free_joint: str, T_pinch_nominal: np.ndarray, offset: np.ndarray) -> np.ndarray:
+    """The reset grasp of the plug-like tasks: the arm at zero, the 8 mm open pinch closing to ``PINCH_POSE`` on
+    ``body`` placed at its nominal pose in the pinch frame, ``T_pinch_nominal``, turned by ``offset[2]`` (rad)
+    about the pinch normal and shifted by ``offset[:2]`` (m) along its own x and y.
+
+    Sets ``env.q_hand_closed`` (what the experts hold) and returns the nominal pose in the world, (4, 4)."""
+    env.robot.reset()
+    q_arm = np.zeros(len(ROBOT_JOINTS))
+    q_open, q_closed = hand_q(PINCH_OPEN["8mm"], q_arm), hand_q({}, q_arm)
+    env.set_robot_q(q_open)
+    c, s = np.cos(offset[2]), np.sin(offset[2])
+    turn = np.array([[c, -s, 0, 0], [s, c, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1.0]])
+    T = T_pinch_nominal @ turn
+    T[:3, 3] += T[:3, :2] @ offset[:2]
+    T_world_nominal = pinch_frame(env) @ T_pinch_nominal
+    acquire_pinch(env, body, free_joint, T, q_open, q_closed)
+    env.q_hand_closed = q_closed
+    return T_world_nominal

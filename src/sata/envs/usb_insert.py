@@ -23,7 +23,7 @@ from scipy.spatial.transform import Rotation
 
 from sata.envs.base import SataEnv, TaskConfig, TaskEvents
 from sata.envs.experts import PoseServoExpert
-from sata.envs.grasp import PINCH_OPEN, acquire_pinch, hand_q, object_in_palm, pinch_frame
+from sata.envs.grasp import grasp_in_pinch, object_in_palm
 from sata.sim.robot import PAD_CONTACT
 
 PLUG_HALF_M = (0.018, 0.006, 0.002)
@@ -93,19 +93,9 @@ class UsbInsertEnv(SataEnv):
 
     def _grasp(self, offset: np.ndarray, base_only: bool = False) -> np.ndarray:
         """Acquires the plug at ``offset`` = (dx m, dy m, yaw rad) in the pinch; returns the nominal plug pose."""
-        self.robot.reset()
-        q_arm = np.zeros(len(self.joint_names))
-        q_open, q_closed = hand_q(PINCH_OPEN["8mm"], q_arm), hand_q({}, q_arm)
-        self.set_robot_q(q_open)
         T_nominal = np.eye(4)
         T_nominal[0, 3] = self.config.grasp_x_m
-        T = T_nominal.copy()
-        T[:3, :3] = Rotation.from_euler("z", offset[2]).as_matrix()
-        T[:2, 3] += offset[:2]
-        T_world_nominal = pinch_frame(self) @ T_nominal
-        acquire_pinch(self, "plug", "plug_free", T, q_open, q_closed)
-        self.q_hand_closed = q_closed
-        return T_world_nominal
+        return grasp_in_pinch(self, "plug", "plug_free", T_nominal, offset)
 
     def reset_task(self, rng: np.random.Generator) -> None:
         c = self.config
