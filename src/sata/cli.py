@@ -359,6 +359,125 @@ def _run_render(args: argparse.Namespace) -> int:
     return 0
 
 
+# ------------------------------------------------------------------------------------------------
+# sata benchmark / sata tables / sata demo (the paper's protocol; sata.experiments)
+
+
+def _env_override(text: str) -> tuple[str, object]:
+    """KEY=VALUE with VALUE read as JSON when it parses (numbers, lists), else as a string."""
+    import json
+
+    key, sep, value = text.partition("=")
+    if not sep or not key:
+        raise argparse.ArgumentTypeError(f"expected KEY=VALUE, got {text!r}")
+    try:
+        return key, json.loads(value)
+    except ValueError:
+        return key, value
+
+
+def _benchmark_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--preset", choices=("cpu", "paper", "demo"), default="cpu",
+                   help="the protocol: paper (200 demos, 20 epochs, 3 seeds, paper-size policy), cpu (scaled down to "
+                   "two CPU cores; it says how) or demo")  # fmt: skip
+    p.add_argument("--out", required=True, help="benchmark folder: data/, runs/, transfer/, tables/")
+    p.add_argument("--experiment", choices=("main", "transfer"), default="main",
+                   help="main: Tables I and II; transfer: train with the arm base in one region, evaluate in "
+                   "another")  # fmt: skip
+    p.add_argument("--tasks", nargs="+", help="default: the preset's, else every registered task")
+    p.add_argument("--methods", nargs="+", help="default: Table I's methods, plus Table II's on card_slide")
+    p.add_argument("--seeds", nargs="+", type=int, help="training seeds (default: the preset's)")
+    p.add_argument("--demos", type=int, help="demonstrations per task")
+    p.add_argument("--epochs", type=float, help="training epochs (steps = ceil(epochs * frames / batch))")
+    p.add_argument("--steps", type=int, help="training steps (instead of --epochs)")
+    p.add_argument("--batch-size", type=int)
+    p.add_argument("--lr", type=float)
+    p.add_argument("--eval-episodes", type=int)
+    p.add_argument("--eval-env", type=_env_override, action="append", default=[], metavar="KEY=VALUE",
+                   help="task config override at evaluation, e.g. episode_s=4 (repeatable)")  # fmt: skip
+    p.add_argument("--policy", type=_env_override, action="append", default=[], metavar="KEY=VALUE",
+                   help="extra --policy.KEY=VALUE for lerobot-train, e.g. chunk_size=10 (repeatable)")  # fmt: skip
+    p.add_argument("--transfer-shift-m", type=float, default=0.08,
+                   help="transfer: the base moves by -shift in y for training, +shift for evaluation")  # fmt: skip
+    p.add_argument("--videos", type=int, help="videos of the first evaluation episodes of each run")
+    p.add_argument("--device", help="training and evaluation device (default: the preset's)")
+    p.add_argument("--eval-workers", type=int, default=1, help="evaluation processes")
+    p.add_argument("--only", nargs="+", metavar="TASK/METHOD/SEEDk", help="only these runs (* matches a part)")
+    p.add_argument("--shard", metavar="I/N", help="every N-th run from the I-th (0-based), for N processes")
+    p.add_argument("--overwrite", action="store_true", help="redo runs whose training configuration changed")
+    p.add_argument("--list", action="store_true", help="print the runs and exit")
+
+
+def _run_benchmark(args: argparse.Namespace) -> int:
+    from sata.experiments import protocol
+
+    try:
+        if args.list:
+            runs = protocol.select(protocol.plan(protocol.PRESETS[args.preset], args.tasks, args.methods,
+                                                 args.seeds, args.experiment), args.only, args.shard)  # fmt: skip
+            for r in runs:
+                print(protocol.run_dir(args.out, r))
+            return 0
+        protocol.run_benchmark(args.out, args.preset, tasks=args.tasks, methods=args.methods, seeds=args.seeds,
+                               demos=args.demos, epochs=args.epochs, steps=args.steps, batch_size=args.batch_size,
+                               lr=args.lr, eval_episodes=args.eval_episodes, device=args.device,
+                               experiment=args.experiment, transfer_shift_m=args.transfer_shift_m,
+                               eval_env_overrides=dict(args.eval_env) or None,
+                               policy_overrides=dict(args.policy) or None, n_videos=args.videos,
+                               eval_workers=args.eval_workers, only=args.only, shard=args.shard,
+                               overwrite=args.overwrite)  # fmt: skip
+    except (ValueError, protocol.RunConfigMismatchError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    return 0
+
+
+def _tables_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--out", required=True, help="a benchmark folder (its runs/*/*/seed*/eval.json)")
+    p.add_argument("--no-plots", action="store_true")
+
+
+def _run_tables(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from sata.experiments import tables
+
+    written = tables.build(args.out, plots=not args.no_plots)
+    print(Path(written["table1.md"]).read_text())
+    for path in written.values():
+        print(f"wrote {path}")
+    return 0
+
+
+def _demo_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--out", default="sata-demo", help="folder for the data, runs, tables and video")
+    p.add_argument("--demos", type=int, help="override the demo preset's demonstrations")
+    p.add_argument("--steps", type=int, help="override the demo preset's training steps")
+    p.add_argument("--eval-episodes", type=int, help="override the demo preset's evaluation episodes")
+
+
+def _run_demo(args: argparse.Namespace) -> int:
+    from sata.experiments import protocol
+
+    overrides = {k: v for k, v in (("demos", args.demos), ("steps", args.steps),
+                                   ("eval_episodes", args.eval_episodes)) if v is not None}  # fmt: skip
+    try:
+        protocol.run_demo(args.out, **overrides)
+    except protocol.RunConfigMismatchError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    return 0
+
+
+COMMANDS_EXPERIMENTS: dict[str, Command] = {
+    "benchmark": Command("the paper's protocol: collect, train (lerobot-train), evaluate every (task, method, seed); "
+                         "tables", _benchmark_arguments, _run_benchmark),
+    "tables": Command("Tables I, II, transfer and plots from a benchmark's JSON files", _tables_arguments, _run_tables),
+    "demo": Command("usb_insert in 15 minutes on a CPU: collect, train sata and vision_only, evaluate, video",
+                    _demo_arguments, _run_demo),
+}  # fmt: skip
+
+
 COMMANDS: dict[str, Command] = {
     "hand": Command(
         "load the hand and print every tactile sensor's pose, checked against MuJoCo", _hand_arguments, _run_hand
@@ -375,6 +494,7 @@ COMMANDS: dict[str, Command] = {
     ),
     "collect": Command("record expert episodes of a task into a LeRobot dataset", _collect_arguments, _run_collect),
     "render": Command("roll the expert of a task once and write an mp4", _render_arguments, _run_render),
+    **COMMANDS_EXPERIMENTS,
 }
 
 

@@ -281,13 +281,17 @@ def collect(
     camera_video: bool = False,
     progress: bool = True,
     commit_every: int = 1,
+    env_overrides: dict | None = None,
 ) -> Path:
     """Records ``episodes`` successful expert episodes of ``task`` into a LeRobot v3 dataset at ``out_dir``.
 
     Seeds are the collection seeds ``seed_start, seed_start + 1, ...`` in order; failed episodes use up their
     seed and are listed in ``meta/sata.json``. Rerunning the same call after an interruption continues with the
     next unused seed and stops at exactly ``episodes`` recorded episodes. ``commit_every`` episodes make one
-    LeRobot writer session (fewer, larger files; a hard kill loses at most that many). Returns ``out_dir``."""
+    LeRobot writer session (fewer, larger files; a hard kill loses at most that many). ``env_overrides``
+    replace fields of the task's config (``sata.envs.make(task, **env_overrides)``, e.g. the arm's
+    ``base_pos_m``); they are part of the recorded env metadata, so a folder recorded with other overrides is
+    refused. Returns ``out_dir``."""
     import sata
 
     if episodes < 0 or commit_every < 1:
@@ -295,7 +299,14 @@ def collect(
     collection_seeds(1, start=seed_start)  # a start outside the collection range fails here
     root = Path(out_dir)
     repo_id = repo_id or f"local/sata_{task}"
-    env = (env_factory or default_env_factory)(task)
+    if env_overrides and env_factory is not None:
+        raise ValueError("give env_factory or env_overrides, not both")
+    if env_overrides:
+        from sata import envs
+
+        env = envs.make(check_task(task), **env_overrides)
+    else:
+        env = (env_factory or default_env_factory)(task)
     try:
         u = env.unwrapped
         features = features_from_env(env, camera_video)

@@ -1,0 +1,366 @@
+"""Tables I and II of the paper, the transfer table and the plots, built only from a benchmark's JSON files.
+
+Reads ``<out>/runs/<task>/<method>/seed<k>/{config,eval,loss}.json`` (and ``<out>/transfer/...``) and writes
+``<out>/tables/``: ``table1.md`` / ``.csv`` (per task SR / FC / Time of Vision-only, Tactile-Flat,
+Tactile-Global and SaTA, plus the average, laid out like the paper's Table I), ``table2.md`` / ``.csv`` (the
+ablation), ``transfer.md`` / ``.csv``, ``sources.json`` (every cell -> the JSON files it was computed from),
+``success_rate.png`` and ``loss.png``.
+
+Aggregation over seeds (each seed one run of ``eval_episodes`` episodes): a cell is the mean over seeds of
+the per-seed value. Its 95% interval is Student's t over the seeds when there are two or more, and with one
+seed the run's own interval (Wilson over episodes for SR and FC, t over successful episodes for time); the
+CSV says which (``ci_kind``). Completion time averages the seeds that had a success; "-" when none had. A
+missing run, or a cell with no run, shows as "-". The Average rows are the mean over tasks of the per-task
+means (SR, FC); their time is "-" unless every task has one, as in the paper.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+from pathlib import Path
+
+from sata.eval.stats import mean_interval
+from sata.utils.io import atomic_write_text
+
+METHOD_NAMES = {
+    "vision_only": "Vision Only",
+    "tactile_flat": "Tactile Flat",
+    "tactile_global": "Tactile Global",
+    "sata": "SaTA (Ours)",
+    "sata_concat": "w/o FiLM",
+    "sata_raw_pose": "w/o Fourier",
+    "sata_world": "World Frame",
+}
+TABLE1_METHODS = ("vision_only", "tactile_flat", "tactile_global", "sata")
+TABLE2_METHODS = ("sata", "sata_concat", "sata_raw_pose", "sata_world")
+TABLE2_NAMES = {"sata": "SaTA (Full)"}
+TRANSFER_METHODS = ("sata", "sata_world", "tactile_global")
+TASK_NAMES = {"card_slide": "Card Sliding", "usb_insert": "USB Insertion", "bulb_install": "Bulb Installation"}
+TASK_ORDER = ("card_slide", "usb_insert", "bulb_install")  # the paper's row order; other tasks follow
+METRICS = (("success_rate", "SR (%)"), ("first_contact_success_rate", "FC (%)"), ("completion_time_s", "Time (s)"))
+
+
+def _nan(x) -> float:
+    return math.nan if x is None else float(x)
+
+
+def load_runs(out: str | Path, experiment: str = "main") -> list[dict]:
+    """Every finished run (an ``eval.json``) under ``<out>/runs`` (``<out>/transfer``): its config, its
+    evaluations and the paths, relative to ``out``."""
+    out = Path(out)
+    top = out / ("runs" if experiment == "main" else experiment)
+    runs = []
+    for ev in sorted(top.glob("*/*/seed*/eval.json")):
+        d = ev.parent
+        cfg_path = d / "config.json"
+        cfg = json.loads(cfg_path.read_text()) if cfg_path.exists() else {}
+        task, method, seed = d.parent.parent.name, d.parent.name, int(d.name[4:])
+        run = {"task": task, "method": method, "seed": seed, "config": cfg, "dir": d.relative_to(out).as_posix(),
+               "evals": {"eval": json.loads(ev.read_text())}}  # fmt: skip
+        src = d / "eval_source.json"
+        if src.exists():
+            run["evals"]["eval_source"] = json.loads(src.read_text())
+        loss = d / "loss.json"
+        if loss.exists():
+            run["loss"] = json.loads(loss.read_text())
+        runs.append(run)
+    return runs
+
+
+def aggregate(runs: list[dict], metric: str, region: str = "eval") -> dict:
+    """One cell: mean over seeds of ``metric`` (rates as fractions), its 95% interval and its sources."""
+    evs = [(r, r["evals"][region]) for r in runs if region in r["evals"]]
+    sources = sorted(f"{r['dir']}/{region}.json" for r, _ in evs)
+    values = [_nan(e.get(metric)) for _, e in evs]
+    valid = [(v, e) for v, (_, e) in zip(values, evs, strict=True) if not math.isnan(v)]
+    cell = {"mean": math.nan, "ci": [math.nan, math.nan], "n_seeds": len(valid),
+            "seeds": sorted(r["seed"] for r, _ in evs), "episodes": sum(int(e.get("episodes", 0)) for _, e in evs),
+            "sources": sources, "ci_kind": None}  # fmt: skip
+    if not valid:
+        return cell
+    mean, lo, hi = mean_interval([v for v, _ in valid])
+    if len(valid) >= 2:
+        kind = "t over seeds"
+        if metric != "completion_time_s":
+            lo, hi = max(0.0, lo), min(1.0, hi)
+    else:
+        lo, hi = (_nan(x) for x in valid[0][1].get(f"{metric}_ci", [math.nan, math.nan]))
+        kind = "wilson over episodes" if metric != "completion_time_s" else "t over successful episodes"
+    cell.update({"mean": mean, "ci": [lo, hi], "ci_kind": kind})
+    return cell
+
+
+def format_cell(cell: dict | None, metric: str, with_ci: bool = True) -> str:
+    """Rates in percent with no decimals, times in seconds with one: ``45 [24, 68]``, ``12.7``, ``-``."""
+    if cell is None or math.isnan(cell["mean"]):
+        return "-"
+    scale, fmt = (1.0, "{:.1f}") if metric == "completion_time_s" else (100.0, "{:.0f}")
+    text = fmt.format(cell["mean"] * scale)
+    lo, hi = cell["ci"]
+    if with_ci and not (math.isnan(lo) or math.isnan(hi)):
+        text += f" [{fmt.format(lo * scale)}, {fmt.format(hi * scale)}]"
+    return text
+
+
+def _ordered_tasks(tasks) -> list[str]:
+    tasks = set(tasks)
+    return [t for t in TASK_ORDER if t in tasks] + sorted(tasks - set(TASK_ORDER))
+
+
+def _group(runs: list[dict]) -> dict[tuple[str, str], list[dict]]:
+    groups: dict[tuple[str, str], list[dict]] = {}
+    for r in runs:
+        groups.setdefault((r["task"], r["method"]), []).append(r)
+    return groups
+
+
+def _markdown(header: list[str], rows: list[list[str]], align: list[str] | None = None) -> str:
+    align = align or ["---"] * len(header)
+    lines = ["| " + " | ".join(header) + " |", "|" + "|".join(align) + "|"]
+    lines += ["| " + " | ".join(r) + " |" for r in rows]
+    return "\n".join(lines) + "\n"
+
+
+CSV_FIELDS = ("table", "task", "metric", "method", "cell", "mean", "ci_low", "ci_high", "ci_kind", "n_seeds",
+              "seeds", "episodes", "sources")  # fmt: skip
+
+
+def _csv_row(table: str, task: str, metric: str, method: str, cell: dict | None, text: str) -> dict:
+    cell = cell or {"mean": math.nan, "ci": [math.nan, math.nan], "ci_kind": None, "n_seeds": 0, "seeds": [],
+                    "episodes": 0, "sources": []}  # fmt: skip
+    num = lambda x: "" if math.isnan(x) else f"{x:.6g}"  # noqa: E731
+    return {"table": table, "task": task, "metric": metric, "method": method, "cell": text,
+            "mean": num(cell["mean"]), "ci_low": num(cell["ci"][0]), "ci_high": num(cell["ci"][1]),
+            "ci_kind": cell["ci_kind"] or "", "n_seeds": cell["n_seeds"],
+            "seeds": " ".join(map(str, cell["seeds"])), "episodes": cell["episodes"],
+            "sources": " ".join(cell["sources"])}  # fmt: skip
+
+
+def _to_csv(rows: list[dict]) -> str:
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=CSV_FIELDS, lineterminator="\n")
+    w.writeheader()
+    w.writerows(rows)
+    return buf.getvalue()
+
+
+def _notes(runs: list[dict]) -> str:
+    presets = sorted({(r["config"].get("preset"), r["config"].get("scaled_down") or "") for r in runs})
+    lines = []
+    for name, scaled in presets:
+        lines.append(f"Preset `{name}`" + (f": scaled down from the paper's recipe: {scaled}." if scaled else "."))
+    lines.append("Cells: mean over seeds; in brackets the 95% interval (t over seeds with two or more seeds, the "
+                 "run's own Wilson/t interval with one; `ci_kind` in the CSV). `-`: no run, or no success for "
+                 "the time. Every cell's JSON files are listed in `sources.json` and in the CSV.")  # fmt: skip
+    return "\n".join(f"- {x}" for x in lines) + "\n"
+
+
+def table1(runs: list[dict]) -> tuple[str, list[dict], dict]:
+    """(markdown, csv rows, sources) of Table I: tasks x {SR, FC, Time} rows, the four methods as columns."""
+    groups = _group(runs)
+    tasks = _ordered_tasks(t for t, m in groups if m in TABLE1_METHODS)
+    header = ["Task", "Metric", *(METHOD_NAMES[m] for m in TABLE1_METHODS)]
+    rows, csv_rows, sources = [], [], {}
+    per_task: dict[tuple[str, str, str], dict] = {}
+    for task in tasks:
+        for i, (metric, label) in enumerate(METRICS):
+            row = [TASK_NAMES.get(task, task) if i == 0 else "", label]
+            for m in TABLE1_METHODS:
+                cell = aggregate(groups[(task, m)], metric) if (task, m) in groups else None
+                per_task[(task, metric, m)] = cell
+                text = format_cell(cell, metric)
+                row.append(text)
+                csv_rows.append(_csv_row("table1", task, metric, m, cell, text))
+                sources[f"table1/{task}/{metric}/{m}"] = cell["sources"] if cell else []
+            rows.append(row)
+    if tasks:
+        for i, (metric, label) in enumerate(METRICS):
+            row = ["Average" if i == 0 else "", label]
+            for m in TABLE1_METHODS:
+                cells = [per_task[(t, metric, m)] for t in tasks]
+                ok = all(c is not None and not math.isnan(c["mean"]) for c in cells)
+                if ok:
+                    mean = sum(c["mean"] for c in cells) / len(cells)
+                    cell = {"mean": mean, "ci": [math.nan, math.nan], "ci_kind": "mean over tasks",
+                            "n_seeds": min(c["n_seeds"] for c in cells),
+                            "seeds": sorted({s for c in cells for s in c["seeds"]}),
+                            "episodes": sum(c["episodes"] for c in cells),
+                            "sources": sorted(s for c in cells for s in c["sources"])}  # fmt: skip
+                else:
+                    cell = None
+                text = format_cell(cell, metric, with_ci=False)
+                row.append(text)
+                csv_rows.append(_csv_row("table1", "average", metric, m, cell, text))
+                sources[f"table1/average/{metric}/{m}"] = cell["sources"] if cell else []
+            rows.append(row)
+    md = "## Table I: main results\n\n" + _markdown(header, rows, ["---", "---"] + ["---:"] * len(TABLE1_METHODS))
+    return md, csv_rows, sources
+
+
+def table2(runs: list[dict]) -> tuple[str, list[dict], dict]:
+    """(markdown, csv rows, sources) of Table II: one block per task that has an ablation run."""
+    groups = _group(runs)
+    ablations = [m for m in TABLE2_METHODS if m != "sata"]
+    tasks = _ordered_tasks(t for t, m in groups if m in ablations)
+    md, csv_rows, sources = "## Table II: ablation\n\n", [], {}
+    if not tasks:
+        md += "No ablation runs.\n"
+    for task in tasks:
+        rows = []
+        for m in TABLE2_METHODS:
+            row = [TABLE2_NAMES.get(m, METHOD_NAMES[m])]
+            for metric, _ in METRICS:
+                cell = aggregate(groups[(task, m)], metric) if (task, m) in groups else None
+                text = format_cell(cell, metric)
+                row.append(text)
+                csv_rows.append(_csv_row("table2", task, metric, m, cell, text))
+                sources[f"table2/{task}/{metric}/{m}"] = cell["sources"] if cell else []
+            rows.append(row)
+        md += f"### {TASK_NAMES.get(task, task)}\n\n" + _markdown(
+            ["Configuration", *(label for _, label in METRICS)], rows, ["---", "---:", "---:", "---:"]
+        ) + "\n"  # fmt: skip
+    return md, csv_rows, sources
+
+
+def transfer_table(runs: list[dict]) -> tuple[str, list[dict], dict]:
+    """Trained with the arm's base in one region, evaluated there (source) and in another (target)."""
+    groups = _group(runs)
+    tasks = _ordered_tasks(t for t, _ in groups)
+    md, csv_rows, sources = "## Transfer: base region shift\n\n", [], {}
+    if not tasks:
+        md += "No transfer runs.\n"
+    methods = [m for m in TRANSFER_METHODS if any(k[1] == m for k in groups)]
+    methods += sorted({m for _, m in groups} - set(methods))
+    for task in tasks:
+        example = next(r for (t, _), rs in groups.items() if t == task for r in rs)
+        cfg = example["config"]
+        md += (f"### {TASK_NAMES.get(task, task)}\n\nTrained with `{cfg.get('collect_env_overrides')}`; "
+               f"source = evaluated there, target = evaluated with `{cfg.get('eval_env_overrides')}`.\n\n")  # fmt: skip
+        rows = []
+        for m in methods:
+            row = [METHOD_NAMES.get(m, m)]
+            for region in ("eval_source", "eval"):
+                for metric, _ in METRICS[:2]:
+                    cell = aggregate(groups[(task, m)], metric, region) if (task, m) in groups else None
+                    text = format_cell(cell, metric)
+                    row.append(text)
+                    name = f"{metric}@{'source' if region == 'eval_source' else 'target'}"
+                    csv_rows.append(_csv_row("transfer", task, name, m, cell, text))
+                    sources[f"transfer/{task}/{name}/{m}"] = cell["sources"] if cell else []
+            rows.append(row)
+        md += _markdown(["Method", "SR source (%)", "FC source (%)", "SR target (%)", "FC target (%)"], rows,
+                        ["---", "---:", "---:", "---:", "---:"]) + "\n"  # fmt: skip
+    return md, csv_rows, sources
+
+
+# ------------------------------------------------------------------------------------------------
+# plots
+
+
+def plot_success(runs: list[dict], path: Path, title: str = "Success rate (95% interval)") -> Path | None:
+    """Grouped bars: success rate per method and task, with the cells' intervals as error bars."""
+    if not runs:
+        return None
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    groups = _group(runs)
+    tasks = _ordered_tasks(t for t, _ in groups)
+    order = list(TABLE1_METHODS) + [m for m in TABLE2_METHODS if m not in TABLE1_METHODS]
+    methods = [m for m in order if any(k[1] == m for k in groups)] + sorted({m for _, m in groups} - set(order))
+    fig, ax = plt.subplots(figsize=(1.6 + 1.4 * len(tasks) * max(1, len(methods)) / 3, 3.2))
+    width = 0.8 / max(1, len(methods))
+    for j, m in enumerate(methods):
+        xs, ys, lo, hi = [], [], [], []
+        for i, t in enumerate(tasks):
+            if (t, m) not in groups:
+                continue
+            c = aggregate(groups[(t, m)], "success_rate")
+            if math.isnan(c["mean"]):
+                continue
+            xs.append(i + (j - (len(methods) - 1) / 2) * width)
+            ys.append(100 * c["mean"])
+            a, b = c["ci"]
+            lo.append(0 if math.isnan(a) else 100 * (c["mean"] - a))
+            hi.append(0 if math.isnan(b) else 100 * (b - c["mean"]))
+        ax.bar(xs, ys, width, yerr=[lo, hi], capsize=2, label=METHOD_NAMES.get(m, m))
+    ax.set_xticks(range(len(tasks)), [TASK_NAMES.get(t, t) for t in tasks])
+    ax.set_ylim(0, 105)
+    ax.set_ylabel("success rate (%)")
+    ax.set_title(title)
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.0, 1.0))
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def plot_loss(runs: list[dict], path: Path) -> Path | None:
+    """Training loss against step, one panel per task, one line per (method, seed)."""
+    runs = [r for r in runs if r.get("loss", {}).get("steps")]
+    if not runs:
+        return None
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    tasks = _ordered_tasks({r["task"] for r in runs})
+    fig, axes = plt.subplots(1, len(tasks), figsize=(4.2 * len(tasks), 3.2), squeeze=False)
+    colors = {m: f"C{i}" for i, m in enumerate(METHOD_NAMES)}
+    for ax, task in zip(axes[0], tasks, strict=True):
+        seen = set()
+        for r in sorted((r for r in runs if r["task"] == task), key=lambda r: (r["method"], r["seed"])):
+            label = None if r["method"] in seen else METHOD_NAMES.get(r["method"], r["method"])
+            seen.add(r["method"])
+            ax.plot(r["loss"]["steps"], r["loss"]["loss"], color=colors.get(r["method"]), alpha=0.8, label=label)
+        ax.set_yscale("log")
+        ax.set_xlabel("training step")
+        ax.set_ylabel("loss (L1 + KL weight x KL)")
+        ax.set_title(TASK_NAMES.get(task, task))
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+# ------------------------------------------------------------------------------------------------
+
+
+def build(out: str | Path, plots: bool = True) -> dict:
+    """Writes every table, ``sources.json`` and the plots into ``<out>/tables``; returns their paths."""
+    out = Path(out)
+    tdir = out / "tables"
+    main, transfer = load_runs(out, "main"), load_runs(out, "transfer")
+    written: dict[str, str] = {}
+    sources: dict[str, list[str]] = {}
+    notes = _notes(main + transfer)
+    for name, (md, rows, src), have in (
+        ("table1", table1(main), main),
+        ("table2", table2(main), main),
+        ("transfer", transfer_table(transfer), transfer),
+    ):
+        if not have and name != "table1":
+            continue
+        written[f"{name}.md"] = str(atomic_write_text(tdir / f"{name}.md", md + "\n" + notes))
+        written[f"{name}.csv"] = str(atomic_write_text(tdir / f"{name}.csv", _to_csv(rows)))
+        sources.update(src)
+    written["sources.json"] = str(atomic_write_text(tdir / "sources.json", json.dumps(sources, indent=1) + "\n"))
+    if plots:
+        jobs = (
+            ("success_rate.png", lambda p: plot_success(main, p)),
+            ("loss.png", lambda p: plot_loss(main, p)),
+            ("transfer_success_rate.png", lambda p: plot_success(transfer, p, "Transfer: target region")),
+        )
+        for name, fn in jobs:
+            if p := fn(tdir / name):
+                written[name] = str(p)
+    return written
