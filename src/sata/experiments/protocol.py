@@ -409,7 +409,7 @@ def train_run(rdir: Path, config: dict, on_step: Callable[[int], None] | None = 
     src = str(Path(__file__).resolve().parents[2])
     env["PYTHONPATH"] = src + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
     t0 = time.perf_counter()
-    with open(log_path, "a") as log:
+    with open(log_path, "a", buffering=1) as log:  # line-buffered: a killed run keeps its log
         log.write(f"[sata benchmark] session start_step={start} log_freq={log_freq}\n")
         log.write(f"[sata benchmark] command: {' '.join(cmd)}\n")
         log.flush()
@@ -423,8 +423,9 @@ def train_run(rdir: Path, config: dict, on_step: Callable[[int], None] | None = 
                     done = start + int(m[1])
                     if on_step:
                         on_step(done)
-                    if done - last_logged < max(1, steps // 20) and done != steps:
-                        continue  # keep one progress line in 20
+                    keep = _TRACKER.search(line) or done - last_logged >= max(1, steps // 20) or done == steps
+                    if not keep:
+                        continue  # keep one tqdm redraw in 20, and every line with LeRobot's metrics
                     last_logged = done
                 log.write(line if line.endswith("\n") else line + "\n")
             rc = proc.wait()
@@ -537,6 +538,7 @@ def run_benchmark(
     from sata.eval.rollout import evaluate, format_summary
 
     p = PRESETS[preset] if isinstance(preset, str) else preset
+    _terminate_on_sigterm()
     demos = p.demos if demos is None else demos
     if steps is None and epochs is None:
         steps, epochs = p.steps, p.epochs
@@ -557,10 +559,18 @@ def run_benchmark(
              f"device {device}; results in {out}")  # fmt: skip
     if p.scaled_down:
         print_fn(f"[benchmark] scaled down from the paper's recipe: {p.scaled_down}")
+    changed = {k: v for k, v, d in (("demos", demos, p.demos), ("epochs", epochs, p.epochs), ("steps", steps, p.steps),
+               ("batch_size", batch_size, p.batch_size), ("lr", lr, p.lr), ("eval_episodes", eval_episodes,
+               p.eval_episodes), ("device", device, p.device)) if v != d}  # fmt: skip
+    if changed or eval_env_overrides or policy_overrides:
+        extra = f", evaluation env {eval_env_overrides}" if eval_env_overrides else ""
+        extra += f", policy {policy_overrides}" if policy_overrides else ""
+        print_fn(f"[benchmark] changed from the preset: {changed}{extra}")
 
     def remaining(from_index: int, datasets_left: int) -> float:
         n = len(runs) - from_index
-        guess_steps = steps or steps_for(epochs, demos * 70, batch_size)  # ~70 frames a demonstration
+        frames = [d["frames"] for d in datasets.values()] or [demos * 70]  # ~70 frames a demonstration
+        guess_steps = steps or steps_for(epochs, sum(frames) / len(frames), batch_size)
         return datasets_left * demos * est.demo_s + n * est.run_s(guess_steps, batch_size, eval_episodes)
 
     # Datasets first: every run of a task shares them.
@@ -611,7 +621,10 @@ def run_benchmark(
             continue
         atomic_write_json(rdir / "config.json", config)
 
-        def on_step(done: int, _spec=spec, _cfg=config, _index=index) -> None:
+        run_left_s = prog.remaining_s
+
+        def on_step(done: int, _spec=spec, _cfg=config, _left=run_left_s) -> None:
+            prog.remaining_s = _left - done * est.step_s * max(_cfg["batch_size"], 8) / 64
             prog.say(f"training {done}/{_cfg['steps']} steps", _spec.key, force=False)
 
         prog.say(f"training {config['method']} on {config['task']}: {config['steps']} steps at batch "
@@ -647,6 +660,19 @@ def run_benchmark(
         summary["tables"] = tables.build(out)
         print_fn(f"[benchmark] tables and plots in {out / 'tables'}")
     return summary
+
+
+def _terminate_on_sigterm() -> None:
+    """SIGTERM raises SystemExit, so that a running lerobot-train is terminated with the benchmark."""
+    import signal
+    import threading
+
+    if threading.current_thread() is threading.main_thread():
+
+        def handler(signum, frame):
+            raise SystemExit(128 + signum)
+
+        signal.signal(signal.SIGTERM, handler)
 
 
 def _prepare(rdir: Path, config: dict, overwrite: bool) -> str:

@@ -148,10 +148,23 @@ def _to_csv(rows: list[dict]) -> str:
 
 
 def _notes(runs: list[dict]) -> str:
-    presets = sorted({(r["config"].get("preset"), r["config"].get("scaled_down") or "") for r in runs})
+    """What the runs are: their preset (and what it scales down) and the values the runs actually used."""
+    combos: dict[tuple, list[str]] = {}
+    for r in runs:
+        c = r["config"]
+        k = (c.get("preset"), c.get("scaled_down") or "", c.get("demos"), c.get("epochs"), c.get("steps"),
+             c.get("batch_size"), c.get("lr"), c.get("eval_episodes"), json.dumps(c.get("eval_env_overrides") or {}),
+             c.get("size"))  # fmt: skip
+        combos.setdefault(k, []).append(r["dir"])
     lines = []
-    for name, scaled in presets:
-        lines.append(f"Preset `{name}`" + (f": scaled down from the paper's recipe: {scaled}." if scaled else "."))
+    for (name, scaled, demos, epochs, steps, batch, lr, episodes, ev, size), dirs in sorted(combos.items(), key=str):
+        text = f"Preset `{name}`" + (f" (scaled down from the paper's recipe: {scaled})" if scaled else "")
+        text += (f"; {len(dirs)} runs with {demos} demonstrations per task, {steps} steps ({epochs:g} epochs) at "
+                 f"batch {batch}, Adam lr {lr:g}, policy size `{size}`, {episodes} evaluation episodes per run"
+                 if steps is not None and epochs is not None else f"; {len(dirs)} runs")  # fmt: skip
+        if ev != "{}":
+            text += f", evaluation env overrides `{ev}`"
+        lines.append(text + ".")
     lines.append("Cells: mean over seeds; in brackets the 95% interval (t over seeds with two or more seeds, the "
                  "run's own Wilson/t interval with one; `ci_kind` in the CSV). `-`: no run, or no success for "
                  "the time. Every cell's JSON files are listed in `sources.json` and in the CSV.")  # fmt: skip
