@@ -462,7 +462,7 @@ class Estimator:
     train_startup_s: float = 20.0  # lerobot-train's imports, dataset and policy creation
     eval_episode_s: float = 6.0  # a failing 8 s episode: 240 control steps with both cameras, policy calls
     eval_startup_s: float = 8.0
-    demo_s: float = 6.0  # one expert demonstration recorded
+    demo_s: float = 2.0  # one expert demonstration recorded (5 per LeRobot writer session)
     measured: dict = field(default_factory=lambda: {"step": [], "eval": [], "demo": []})
 
     def note(self, kind: str, per_unit_s: float) -> None:
@@ -621,10 +621,17 @@ def run_benchmark(
             continue
         atomic_write_json(rdir / "config.json", config)
 
-        run_left_s = prog.remaining_s
+        first: list[tuple[float, int]] = []
 
-        def on_step(done: int, _spec=spec, _cfg=config, _left=run_left_s) -> None:
-            prog.remaining_s = _left - done * est.step_s * max(_cfg["batch_size"], 8) / 64
+        def on_step(done: int, _spec=spec, _cfg=config, _index=index, _first=first) -> None:
+            # The step time of this run so far replaces the estimate (the machine's load changes).
+            now, scale = time.perf_counter(), max(_cfg["batch_size"], 8) / 64
+            if not _first:
+                _first.append((now, done))
+            elif done > _first[0][1]:
+                est.step_s = (now - _first[0][0]) / (done - _first[0][1]) / scale
+            rest = remaining(_index, 0) - est.train_startup_s - done * est.step_s * scale
+            prog.remaining_s = max(rest, 0.0)
             prog.say(f"training {done}/{_cfg['steps']} steps", _spec.key, force=False)
 
         prog.say(f"training {config['method']} on {config['task']}: {config['steps']} steps at batch "
@@ -632,7 +639,7 @@ def run_benchmark(
                  spec.key)  # fmt: skip
         info = train_run(rdir, config, on_step)
         if info["trained_steps"]:
-            est.note("step", (info["wall_s"] - est.train_startup_s) / info["trained_steps"]
+            est.note("step", max(0.01, info["wall_s"] - est.train_startup_s) / info["trained_steps"]
                      * 64 / max(config["batch_size"], 8))  # fmt: skip
         loss = parse_loss((rdir / "train.log").read_text())
         atomic_write_json(rdir / "loss.json", {"key": spec.key, **loss})

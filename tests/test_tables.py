@@ -1,0 +1,154 @@
+"""Tables I, II and the transfer table from fixed JSON fixtures (tests/fixtures/bench), against values computed
+by hand; and the interval code they use.
+
+The fixtures are hand-written run folders: usb_insert/sata with two seeds (SR 0.8 and 0.6, FC 0.6 and 0.4, time
+4.0 and 5.0 s), usb_insert/vision_only (no success), card_slide/sata (SR 1.0, time 10.1 s) and
+card_slide/sata_concat (an ablation), an unfinished usb_insert/tactile_flat (config.json, no eval.json) and a
+transfer run. Nothing else exists, so every other cell must be "-".
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import shutil
+from pathlib import Path
+
+import pytest
+
+from sata.eval.stats import mean_interval, summarize, wilson_interval
+from sata.experiments import tables
+
+FIXTURES = Path(__file__).parent / "fixtures" / "bench"
+T_975_1 = 12.706204736174707  # Student's t, 97.5th percentile, 1 degree of freedom (table value)
+
+
+def test_wilson_interval_by_hand():
+    # p = 0.8, n = 10, z = 1.959964: centre = (p + z^2/2n) / (1 + z^2/n) = 0.99207 / 1.38415 = 0.71674,
+    # half = z sqrt(p(1-p)/n + z^2/4n^2) / (1 + z^2/n) = 1.959964 * 0.160011 / 1.38415 = 0.22658.
+    lo, hi = wilson_interval(8, 10)
+    assert lo == pytest.approx(0.49016, abs=1e-4) and hi == pytest.approx(0.94332, abs=1e-4)
+    lo, hi = wilson_interval(10, 10)  # centre 0.86122, half 0.13877
+    assert lo == pytest.approx(0.72245, abs=1e-4) and hi == pytest.approx(1.0)
+    assert all(math.isnan(x) for x in wilson_interval(0, 0))
+
+
+def test_mean_interval_by_hand():
+    mean, lo, hi = mean_interval([0.8, 0.6])  # sd 0.141421, se 0.1
+    assert mean == pytest.approx(0.7)
+    assert (lo, hi) == pytest.approx((0.7 - 0.1 * T_975_1, 0.7 + 0.1 * T_975_1))
+    assert math.isnan(mean_interval([1.0])[1])
+
+
+def test_summarize_counts_episodes():
+    eps = [{"is_success": i < 8, "first_contact_success": i < 6, "completion_time_s": 4.0 if i < 8 else math.nan}
+           for i in range(10)]  # fmt: skip
+    s = summarize(eps)
+    assert s["success_rate"] == 0.8 and s["first_contact_success_rate"] == 0.6
+    assert s["success_rate_ci"] == pytest.approx(list(wilson_interval(8, 10)))
+    assert s["completion_time_s"] == 4.0
+
+
+def _runs():
+    return tables.load_runs(FIXTURES)
+
+
+def test_load_runs_skips_unfinished():
+    keys = {(r["task"], r["method"], r["seed"]) for r in _runs()}
+    assert keys == {("usb_insert", "sata", 0), ("usb_insert", "sata", 1), ("usb_insert", "vision_only", 0),
+                    ("card_slide", "sata", 0), ("card_slide", "sata_concat", 0)}  # fmt: skip
+
+
+def test_aggregate_two_seeds_t_interval():
+    runs = [r for r in _runs() if r["task"] == "usb_insert" and r["method"] == "sata"]
+    sr = tables.aggregate(runs, "success_rate")
+    assert sr["mean"] == pytest.approx(0.7) and sr["n_seeds"] == 2 and sr["ci_kind"] == "t over seeds"
+    assert sr["ci"] == [0.0, 1.0]  # 0.7 -+ 1.27, clipped to [0, 1]
+    t = tables.aggregate(runs, "completion_time_s")  # 4.5 -+ 0.5 * t
+    assert t["mean"] == pytest.approx(4.5)
+    assert t["ci"] == pytest.approx([4.5 - 0.5 * T_975_1, 4.5 + 0.5 * T_975_1])
+    assert t["sources"] == ["runs/usb_insert/sata/seed0/eval.json", "runs/usb_insert/sata/seed1/eval.json"]
+
+
+def test_aggregate_one_seed_uses_the_runs_own_interval():
+    runs = [r for r in _runs() if r["task"] == "card_slide" and r["method"] == "sata"]
+    sr = tables.aggregate(runs, "success_rate")
+    assert sr["mean"] == 1.0 and sr["ci"] == [0.7225, 1.0] and sr["ci_kind"] == "wilson over episodes"
+    none = tables.aggregate([r for r in _runs() if r["method"] == "vision_only"], "completion_time_s")
+    assert math.isnan(none["mean"]) and tables.format_cell(none, "completion_time_s") == "-"
+
+
+def test_format_cell():
+    cell = {"mean": 0.7, "ci": [0.49016, 0.94332]}
+    assert tables.format_cell(cell, "success_rate") == "70 [49, 94]"
+    assert tables.format_cell({"mean": 12.66, "ci": [math.nan, math.nan]}, "completion_time_s") == "12.7"
+    assert tables.format_cell(None, "success_rate") == "-"
+
+
+def _md_rows(md: str) -> list[list[str]]:
+    return [[c.strip() for c in line.strip("|").split("|")] for line in md.splitlines() if line.startswith("| ")]
+
+
+def test_table1_cells():
+    md, rows, sources = tables.table1(_runs())
+    body = _md_rows(md)
+    assert body[0] == ["Task", "Metric", "Vision Only", "Tactile Flat", "Tactile Global", "SaTA (Ours)"]
+    # The paper's order: card sliding, then USB; every metric row of each task, then the average.
+    assert [r[0] for r in body[1:]] == ["Card Sliding", "", "", "USB Insertion", "", "", "Average", "", ""]
+    card_sr, _, card_t, usb_sr, usb_fc, usb_t, avg_sr, avg_fc, avg_t = body[1:]
+    assert card_sr[2:] == ["-", "-", "-", "100 [72, 100]"]
+    assert card_t[2:] == ["-", "-", "-", "10.1 [9.0, 11.2]"]
+    assert usb_sr[2:] == ["0 [0, 28]", "-", "-", "70 [0, 100]"]
+    assert usb_fc[5] == "50 [0, 100]"
+    assert usb_t[2] == "-" and usb_t[5] == f"4.5 [{4.5 - 0.5 * T_975_1:.1f}, {4.5 + 0.5 * T_975_1:.1f}]"
+    # Average over the two tasks: SR (1.0 + 0.7) / 2, FC (0.5 + 0.5) / 2, time (10.1 + 4.5) / 2; vision_only has
+    # no card_slide run, so its average is "-".
+    assert avg_sr[2:] == ["-", "-", "-", "85"]
+    assert avg_fc[5] == "50" and avg_t[5] == "7.3"
+    # The CSV rows carry the same cells and their sources.
+    by = {(r["task"], r["metric"], r["method"]): r for r in rows}
+    usb = by[("usb_insert", "success_rate", "sata")]
+    assert usb["cell"] == "70 [0, 100]" and usb["mean"] == "0.7" and usb["n_seeds"] == 2 and usb["seeds"] == "0 1"
+    assert usb["sources"] == "runs/usb_insert/sata/seed0/eval.json runs/usb_insert/sata/seed1/eval.json"
+    assert by[("usb_insert", "success_rate", "tactile_flat")]["cell"] == "-"
+    assert sources["table1/usb_insert/success_rate/tactile_flat"] == []
+    assert sources["table1/average/success_rate/sata"] == [
+        "runs/card_slide/sata/seed0/eval.json", "runs/usb_insert/sata/seed0/eval.json",
+        "runs/usb_insert/sata/seed1/eval.json"]  # fmt: skip
+
+
+def test_table2_ablation():
+    md, _, _ = tables.table2(_runs())
+    assert "### Card Sliding" in md and "USB" not in md  # only card_slide has an ablation run
+    body = _md_rows(md)
+    assert body[0] == ["Configuration", "SR (%)", "FC (%)", "Time (s)"]
+    assert body[1] == ["SaTA (Full)", "100 [72, 100]", "50 [24, 76]", "10.1 [9.0, 11.2]"]
+    assert body[2] == ["w/o FiLM", "70 [40, 89]", "30 [11, 60]", "15.9 [14.0, 17.8]"]
+    assert body[3] == ["w/o Fourier", "-", "-", "-"] and body[4] == ["World Frame", "-", "-", "-"]
+
+
+def test_transfer_table():
+    md, _, _ = tables.transfer_table(tables.load_runs(FIXTURES, "transfer"))
+    body = _md_rows(md)
+    assert body[1] == ["SaTA (Ours)", "90 [60, 98]", "70 [40, 89]", "20 [6, 51]", "10 [2, 40]"]
+
+
+def test_build_writes_tables_sources_and_plots(tmp_path):
+    out = tmp_path / "bench"
+    shutil.copytree(FIXTURES, out)
+    written = tables.build(out)
+    for name in ("table1.md", "table1.csv", "table2.md", "table2.csv", "transfer.md", "transfer.csv",
+                 "sources.json", "success_rate.png", "loss.png", "transfer_success_rate.png"):  # fmt: skip
+        assert (out / "tables" / name).is_file(), name
+        assert written[name] == str(out / "tables" / name)
+    assert (out / "tables" / "success_rate.png").read_bytes()[:4] == b"\x89PNG"
+    with open(out / "tables" / "table1.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == 3 * 4 * 3  # (2 tasks + average) x 4 methods x 3 metrics
+    sources = json.loads((out / "tables" / "sources.json").read_text())
+    for cell_sources in sources.values():
+        for s in cell_sources:
+            assert (out / s).is_file()  # every cell traces to JSON files that exist
+    md = (out / "tables" / "table1.md").read_text()
+    assert "Preset `cpu`" in md and "sources.json" in md
