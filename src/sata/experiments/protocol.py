@@ -6,8 +6,10 @@ A benchmark is a list of runs ``(task, method, seed)``. Each run owns one folder
 
 - ``config.json``: the exact resolved configuration (preset, method, seed, demos, epochs, steps, batch size,
   lr, dataset path, env overrides, the ``lerobot-train`` command, git commit);
-- ``train/``: ``lerobot-train``'s output dir (checkpoints under ``train/checkpoints/<step>/pretrained_model``
-  and ``train/checkpoints/last``), ``train.log`` (its log) and ``loss.json`` (the loss curve read from it);
+- ``train/``: ``lerobot-train``'s output dir, checkpoints under ``train/checkpoints/<step>/pretrained_model``
+  and ``train/checkpoints/last`` (run as ``python -m sata.experiments.train_entry``: LeRobot's own
+  ``lerobot-train`` main with a 16x faster, identical reading of the action chunks); ``train.log`` (its log)
+  and ``loss.json`` (the loss curve read from it);
 - ``eval.json``: ``sata.eval.rollout.evaluate``'s result (``eval_source.json`` too in the transfer experiment).
 
 Demonstrations are collected once per task into ``<out>/data/<task>`` with ``sata.data.collect.collect``
@@ -301,9 +303,9 @@ class RunConfigMismatchError(RuntimeError):
 # training through lerobot-train
 
 
-def lerobot_train_executable() -> str:
-    exe = Path(sys.executable).parent / "lerobot-train"
-    return str(exe) if exe.exists() else "lerobot-train"
+def lerobot_train_executable() -> list[str]:
+    """``lerobot-train`` (its ``main``) with the action-chunk loading fix of ``sata.experiments.train_entry``."""
+    return [sys.executable, "-m", "sata.experiments.train_entry"]
 
 
 def train_command(config: dict, out_dir: Path) -> list[str]:
@@ -313,7 +315,7 @@ def train_command(config: dict, out_dir: Path) -> list[str]:
     log_freq = max(1, steps // 100)
     data = config["dataset"]
     cmd = [
-        lerobot_train_executable(),
+        *lerobot_train_executable(),
         "--policy.type=sata",
         f"--policy.method={config['method']}",
         f"--policy.size={config['size']}",
@@ -397,7 +399,7 @@ def train_run(rdir: Path, config: dict, on_step: Callable[[int], None] | None = 
     if have and have[1] >= steps:
         return {"step": have[1], "wall_s": 0.0, "resumed": False, "trained_steps": 0}
     if have:
-        cmd = [lerobot_train_executable(), "--resume=true", f"--config_path={have[0] / 'train_config.json'}"]
+        cmd = [*lerobot_train_executable(), "--resume=true", f"--config_path={have[0] / 'train_config.json'}"]
         start = have[1]
     else:
         if train_dir.exists():  # interrupted before its first checkpoint: start again

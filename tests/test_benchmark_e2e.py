@@ -1,0 +1,56 @@
+"""A tiny end-to-end benchmark, as CI runs it: usb_insert, sata and vision_only, one seed, 2 demonstrations,
+2 training steps at batch 2 through ``lerobot-train``, 1 evaluation episode of 1 s; then the run folders, their
+JSON and the tables built from that JSON must exist and agree, and a second call must skip both runs.
+About a minute on two cores."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+from sata.experiments import protocol, tables
+
+
+def test_tiny_benchmark_end_to_end(tmp_path):
+    out = tmp_path / "bench"
+    lines: list[str] = []
+    kw = dict(tasks=["usb_insert"], methods=["sata", "vision_only"], seeds=[0], demos=2, steps=2, batch_size=2,
+              eval_episodes=1, eval_env_overrides={"episode_s": 1.0}, print_fn=lines.append)  # fmt: skip
+    summary = protocol.run_benchmark(out, "cpu", **kw)
+    assert [r["status"] for r in summary["runs"]] == ["ran", "ran"]
+    assert any("ETA" in line for line in lines) and any("[1/2 usb_insert/sata/seed0]" in line for line in lines)
+
+    data = json.loads((out / "data/usb_insert/meta/sata.json").read_text())
+    assert len(data["episodes"]) == 2
+    for method in ("sata", "vision_only"):
+        rdir = out / "runs/usb_insert" / method / "seed0"
+        config = json.loads((rdir / "config.json").read_text())
+        assert (config["task"], config["method"], config["seed"], config["steps"], config["batch_size"]) == (
+            "usb_insert", method, 0, 2, 2)  # fmt: skip
+        assert config["lr"] == 1e-4 and config["demos"] == 2 and config["eval_env_overrides"] == {"episode_s": 1.0}
+        assert config["dataset"]["frames"] == sum(e["frames"] for e in data["episodes"])
+        assert f"--policy.method={method}" in config["train_command"] and "--seed=0" in config["train_command"]
+        assert (rdir / "train/checkpoints/last/pretrained_model/config.json").is_file()
+        assert "step:2" in (rdir / "train.log").read_text()
+        loss = json.loads((rdir / "loss.json").read_text())
+        assert loss["steps"] == [1, 2] and all(v > 0 for v in loss["loss"])
+        ev = json.loads((rdir / "eval.json").read_text())
+        assert ev["episodes"] == 1 and ev["policy_method"] == method and ev["train_step"] == 2
+        assert ev["episode_records"][0]["time_s"] <= 1.0 + 1e-6
+
+    # The tables were built from the JSON, and agree with it.
+    with open(out / "tables/table1.csv") as f:
+        rows = {(r["task"], r["metric"], r["method"]): r for r in csv.DictReader(f)}
+    for method in ("sata", "vision_only"):
+        ev = json.loads((out / "runs/usb_insert" / method / "seed0/eval.json").read_text())
+        row = rows[("usb_insert", "success_rate", method)]
+        assert float(row["mean"]) == ev["success_rate"]
+        assert row["sources"] == f"runs/usb_insert/{method}/seed0/eval.json"
+        runs = [r for r in tables.load_runs(out) if r["method"] == method]
+        assert row["cell"] == tables.format_cell(tables.aggregate(runs, "success_rate"), "success_rate")
+    assert rows[("usb_insert", "success_rate", "tactile_flat")]["cell"] == "-"
+    assert (out / "tables/success_rate.png").is_file() and (out / "tables/loss.png").is_file()
+
+    # Restarted: both runs are finished with the same configuration, so nothing is trained again.
+    again = protocol.run_benchmark(out, "cpu", **{**kw, "print_fn": lambda s: None})
+    assert [r["status"] for r in again["runs"]] == ["skipped", "skipped"]
