@@ -54,3 +54,34 @@ def test_tiny_benchmark_end_to_end(tmp_path):
     # Restarted: both runs are finished with the same configuration, so nothing is trained again.
     again = protocol.run_benchmark(out, "cpu", **{**kw, "print_fn": lambda s: None})
     assert [r["status"] for r in again["runs"]] == ["skipped", "skipped"]
+
+
+def test_train_entry_reads_the_same_action_chunks(tmp_path):
+    """The data-loading fix of ``sata.experiments.train_entry`` gives LeRobot's own samples, bit for bit, on a
+    collected dataset and on an episode subset of it."""
+    import torch
+    from lerobot.datasets import LeRobotDataset, dataset_reader
+
+    from sata.data.collect import collect
+    from sata.experiments import train_entry
+
+    root = collect("usb_insert", 2, tmp_path / "data", progress=False, commit_every=2)
+    delta = {"action": [i / 30 for i in range(20)], "observation.state": [0.0]}
+    original = dataset_reader.DatasetReader._query_hf_dataset
+    for episodes in (None, [1]):
+        ds = LeRobotDataset("local/sata_usb_insert", root=root, delta_timestamps=delta, episodes=episodes)
+        idx = [0, 1, len(ds) // 2, len(ds) - 1]
+        ref = [ds[i] for i in idx]
+        train_entry.install()
+        try:
+            new = [ds[i] for i in idx]
+        finally:
+            dataset_reader.DatasetReader._query_hf_dataset = original
+            train_entry._ORIGINAL = None
+        for a, b in zip(ref, new, strict=True):
+            assert a.keys() == b.keys()
+            for k, v in a.items():
+                if isinstance(v, torch.Tensor):
+                    assert v.dtype == b[k].dtype and torch.equal(v, b[k]), k
+                else:
+                    assert v == b[k], k

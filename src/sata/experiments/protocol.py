@@ -561,7 +561,8 @@ def run_benchmark(
              f"device {device}; results in {out}")  # fmt: skip
     if p.scaled_down:
         print_fn(f"[benchmark] scaled down from the paper's recipe: {p.scaled_down}")
-    changed = {k: v for k, v, d in (("demos", demos, p.demos), ("epochs", epochs, p.epochs), ("steps", steps, p.steps),
+    changed = {k: v for k, v, d in (("demos", demos, p.demos), ("epochs", epochs if steps is None else p.epochs,
+               p.epochs), ("steps", steps, p.steps),
                ("batch_size", batch_size, p.batch_size), ("lr", lr, p.lr), ("eval_episodes", eval_episodes,
                p.eval_episodes), ("device", device, p.device)) if v != d}  # fmt: skip
     if changed or eval_env_overrides or policy_overrides:
