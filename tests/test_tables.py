@@ -152,3 +152,20 @@ def test_build_writes_tables_sources_and_plots(tmp_path):
             assert (out / s).is_file()  # every cell traces to JSON files that exist
     md = (out / "tables" / "table1.md").read_text()
     assert "Preset `cpu`" in md and "sources.json" in md
+
+
+def test_cli_tables_and_benchmark_list(tmp_path, capsys):
+    from sata.cli import main
+
+    out = tmp_path / "bench"
+    shutil.copytree(FIXTURES, out)
+    assert main(["tables", "--out", str(out), "--no-plots"]) == 0
+    printed = capsys.readouterr().out
+    assert "| USB Insertion | SR (%) | 0 [0, 28] | - | - | 70 [0, 100] |" in printed
+    assert not (out / "tables" / "success_rate.png").exists()
+    assert main(["benchmark", "--out", str(out), "--list", "--tasks", "usb_insert", "--methods", "sata",
+                 "vision_only", "--seeds", "0", "1", "--shard", "1/2"]) == 0  # fmt: skip
+    assert capsys.readouterr().out.split() == [str(out / "runs/usb_insert/sata/seed1"),
+                                               str(out / "runs/usb_insert/vision_only/seed1")]  # fmt: skip
+    assert main(["benchmark", "--out", str(out), "--methods", "nope"]) == 2
+    assert "known methods" in capsys.readouterr().err

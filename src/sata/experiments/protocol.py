@@ -25,6 +25,7 @@ the tables repeat it.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import math
@@ -537,10 +538,22 @@ def run_benchmark(
     budget_s: float | None = None,
 ) -> dict:
     """Runs (or resumes) a benchmark into ``out``; returns {runs: [{key, dir, status, ...}], tables: ...}."""
+    with _terminate_on_sigterm():
+        return _run_benchmark(out, preset, tasks=tasks, methods=methods, seeds=seeds, demos=demos, epochs=epochs,
+                              steps=steps, batch_size=batch_size, lr=lr, eval_episodes=eval_episodes, device=device,
+                              experiment=experiment, transfer_shift_m=transfer_shift_m,
+                              eval_env_overrides=eval_env_overrides, policy_overrides=policy_overrides,
+                              n_videos=n_videos, eval_workers=eval_workers, only=only, shard=shard,
+                              overwrite=overwrite, build_tables=build_tables, print_fn=print_fn,
+                              budget_s=budget_s)  # fmt: skip
+
+
+def _run_benchmark(out, preset, *, tasks, methods, seeds, demos, epochs, steps, batch_size, lr, eval_episodes,
+                   device, experiment, transfer_shift_m, eval_env_overrides, policy_overrides, n_videos,
+                   eval_workers, only, shard, overwrite, build_tables, print_fn, budget_s) -> dict:  # fmt: skip
     from sata.eval.rollout import evaluate, format_summary
 
     p = PRESETS[preset] if isinstance(preset, str) else preset
-    _terminate_on_sigterm()
     demos = p.demos if demos is None else demos
     if steps is None and epochs is None:
         steps, epochs = p.steps, p.epochs
@@ -672,17 +685,25 @@ def run_benchmark(
     return summary
 
 
-def _terminate_on_sigterm() -> None:
-    """SIGTERM raises SystemExit, so that a running lerobot-train is terminated with the benchmark."""
+@contextlib.contextmanager
+def _terminate_on_sigterm():
+    """While inside, SIGTERM raises SystemExit, so that a running lerobot-train is terminated with the
+    benchmark; the previous handler is restored after."""
     import signal
     import threading
 
-    if threading.current_thread() is threading.main_thread():
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
 
-        def handler(signum, frame):
-            raise SystemExit(128 + signum)
+    def handler(signum, frame):
+        raise SystemExit(128 + signum)
 
-        signal.signal(signal.SIGTERM, handler)
+    previous = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 def _prepare(rdir: Path, config: dict, overwrite: bool) -> str:
