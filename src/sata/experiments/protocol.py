@@ -82,10 +82,10 @@ PRESETS: dict[str, Preset] = {
     "cpu": Preset("cpu", "cpu", demos=20, epochs=10, batch_size=64, lr=1e-4, seeds=(0, 1, 2), eval_episodes=10,
                   scaled_down="20 demonstrations per task instead of 200, 10 epochs instead of 20, 10 evaluation "
                   "episodes per run, the cpu-size policy (narrow CNNs, width 64, 2+2 layers, chunks of 20)"),
-    "demo": Preset("demo", "cpu", demos=12, epochs=0, batch_size=32, lr=1e-4, seeds=(0,), eval_episodes=4,
-                   steps=150, tasks=("usb_insert",), methods=("sata", "vision_only"), n_videos=1, checkpoints=1,
-                   scaled_down="usb_insert only, sata and vision_only, 12 demonstrations, 150 training steps at "
-                   "batch 32 (about 4 epochs), one seed, 4 evaluation episodes, the cpu-size policy: a "
+    "demo": Preset("demo", "cpu", demos=16, epochs=0, batch_size=32, lr=1e-4, seeds=(0,), eval_episodes=5,
+                   steps=200, tasks=("usb_insert",), methods=("sata", "vision_only"), n_videos=1, checkpoints=1,
+                   scaled_down="usb_insert only, sata and vision_only, 16 demonstrations, 200 training steps at "
+                   "batch 32 (about 6 epochs), one seed, 5 evaluation episodes, the cpu-size policy: a "
                    "15-minute demonstration of the pipeline, not a measurement"),
 }  # fmt: skip
 
@@ -642,9 +642,9 @@ def _run_benchmark(out, preset, *, tasks, methods, seeds, demos, epochs, steps, 
         def on_step(done: int, _spec=spec, _cfg=config, _index=index, _first=first) -> None:
             # The step time of this run so far replaces the estimate (the machine's load changes).
             now, scale = time.perf_counter(), max(_cfg["batch_size"], 8) / 64
-            if not _first:
-                _first.append((now, done))
-            elif done > _first[0][1]:
+            if not _first or (done <= 2 and done > _first[0][1]):  # the first steps carry warm-up costs
+                _first[:] = [(now, done)]
+            elif done >= _first[0][1] + 3:
                 est.step_s = (now - _first[0][0]) / (done - _first[0][1]) / scale
             rest = remaining(_index, 0) - est.train_startup_s - done * est.step_s * scale
             prog.remaining_s = max(rest, 0.0)
