@@ -402,6 +402,9 @@ def _benchmark_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--videos", type=int, help="videos of the first evaluation episodes of each run")
     p.add_argument("--device", help="training and evaluation device (default: the preset's)")
     p.add_argument("--eval-workers", type=int, default=1, help="evaluation processes")
+    p.add_argument("--train-threads", type=int, default=1,
+                   help="torch threads of lerobot-train (OMP_NUM_THREADS; default 1, robust on shared CPUs; 0: "
+                   "torch's default)")  # fmt: skip
     p.add_argument("--only", nargs="+", metavar="TASK/METHOD/SEEDk", help="only these runs (* matches a part)")
     p.add_argument("--shard", metavar="I/N", help="every N-th run from the I-th (0-based), for N processes")
     p.add_argument("--overwrite", action="store_true", help="redo runs whose training configuration changed")
@@ -424,7 +427,8 @@ def _run_benchmark(args: argparse.Namespace) -> int:
                                experiment=args.experiment, transfer_shift_m=args.transfer_shift_m,
                                eval_env_overrides=dict(args.eval_env) or None,
                                policy_overrides=dict(args.policy) or None, n_videos=args.videos,
-                               eval_workers=args.eval_workers, only=args.only, shard=args.shard,
+                               eval_workers=args.eval_workers, train_threads=args.train_threads or None,
+                               only=args.only, shard=args.shard,
                                overwrite=args.overwrite)  # fmt: skip
     except (ValueError, protocol.RunConfigMismatchError) as e:
         print(f"error: {e}", file=sys.stderr)

@@ -409,6 +409,10 @@ def train_run(rdir: Path, config: dict, on_step: Callable[[int], None] | None = 
         start = 0
     log_freq = max(1, steps // 100)
     env = {**os.environ, "HF_HUB_OFFLINE": "1", "PYTHONUNBUFFERED": "1"}
+    if config.get("train_threads"):
+        # One thread by default: on a 2-core machine shared with other processes, torch's 2 OpenMP threads
+        # fight them (measured: 7.0 s a step at batch 32 against 0.45 s with one thread, load 3.8).
+        env["OMP_NUM_THREADS"] = env["MKL_NUM_THREADS"] = str(config["train_threads"])
     src = str(Path(__file__).resolve().parents[2])
     env["PYTHONPATH"] = src + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
     t0 = time.perf_counter()
@@ -461,9 +465,9 @@ def _hms(s: float) -> str:
 class Estimator:
     """Time estimates, first from priors measured on the 2-core development machine, then from this run."""
 
-    step_s: float = 0.7  # one cpu-preset step at batch 64, data loading included
-    train_startup_s: float = 20.0  # lerobot-train's imports, dataset and policy creation
-    eval_episode_s: float = 6.0  # a failing 8 s episode: 240 control steps with both cameras, policy calls
+    step_s: float = 1.1  # one cpu-preset step at batch 64 on one thread, data loading included (0.45 s at 32)
+    train_startup_s: float = 16.0  # lerobot-train's imports, dataset and policy creation
+    eval_episode_s: float = 5.0  # a failing 8 s episode: 240 control steps with both cameras, policy calls
     eval_startup_s: float = 8.0
     demo_s: float = 2.0  # one expert demonstration recorded (5 per LeRobot writer session)
     measured: dict = field(default_factory=lambda: {"step": [], "eval": [], "demo": []})
@@ -530,6 +534,7 @@ def run_benchmark(
     policy_overrides: dict | None = None,
     n_videos: int | None = None,
     eval_workers: int = 1,
+    train_threads: int | None = 1,
     only: Sequence[str] | None = None,
     shard: str | None = None,
     overwrite: bool = False,
@@ -543,14 +548,16 @@ def run_benchmark(
                               steps=steps, batch_size=batch_size, lr=lr, eval_episodes=eval_episodes, device=device,
                               experiment=experiment, transfer_shift_m=transfer_shift_m,
                               eval_env_overrides=eval_env_overrides, policy_overrides=policy_overrides,
-                              n_videos=n_videos, eval_workers=eval_workers, only=only, shard=shard,
+                              n_videos=n_videos, eval_workers=eval_workers, train_threads=train_threads,
+                              only=only, shard=shard,
                               overwrite=overwrite, build_tables=build_tables, print_fn=print_fn,
                               budget_s=budget_s)  # fmt: skip
 
 
 def _run_benchmark(out, preset, *, tasks, methods, seeds, demos, epochs, steps, batch_size, lr, eval_episodes,
                    device, experiment, transfer_shift_m, eval_env_overrides, policy_overrides, n_videos,
-                   eval_workers, only, shard, overwrite, build_tables, print_fn, budget_s) -> dict:  # fmt: skip
+                   eval_workers, train_threads, only, shard, overwrite, build_tables, print_fn,
+                   budget_s) -> dict:  # fmt: skip
     from sata.eval.rollout import evaluate, format_summary
 
     p = PRESETS[preset] if isinstance(preset, str) else preset
@@ -628,6 +635,7 @@ def _run_benchmark(out, preset, *, tasks, methods, seeds, demos, epochs, steps, 
                                 eval_env_overrides=ev_target, eval_source_env_overrides=ev_source,
                                 policy_overrides=policy_overrides, n_videos=n_videos)  # fmt: skip
         config["dataset_all_episodes"] = data["all_episodes"]
+        config["train_threads"] = train_threads
         config["train_command"] = train_command(config, rdir / "train")
         prog.remaining_s = remaining(index, 0)
         status = _prepare(rdir, config, overwrite)
