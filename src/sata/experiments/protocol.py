@@ -467,7 +467,7 @@ class Estimator:
 
     step_s: float = 1.1  # one cpu-preset step at batch 64 on one thread, data loading included (0.45 s at 32)
     train_startup_s: float = 16.0  # lerobot-train's imports, dataset and policy creation
-    eval_episode_s: float = 5.0  # a failing 8 s episode: 240 control steps with both cameras, policy calls
+    eval_episode_s: float = 3.0  # a failing 8 s episode: 240 control steps with both cameras, policy calls
     eval_startup_s: float = 8.0
     demo_s: float = 2.0  # one expert demonstration recorded (5 per LeRobot writer session)
     measured: dict = field(default_factory=lambda: {"step": [], "eval": [], "demo": []})
