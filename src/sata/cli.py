@@ -494,7 +494,9 @@ COMMANDS: dict[str, Command] = {
     ),
     "urdf": Command("write, check or print the packaged hand URDF files", _urdf_arguments, _run_urdf),
     "eval": Command(
-        "roll a LeRobot policy checkpoint out in a task: SR, FC, time with 95% intervals", _eval_arguments, _run_eval
+        "roll a LeRobot policy checkpoint out in a task: SR, FC, time with 95 percent intervals",
+        _eval_arguments,
+        _run_eval,
     ),
     "collect": Command("record expert episodes of a task into a LeRobot dataset", _collect_arguments, _run_collect),
     "render": Command("roll the expert of a task once and write an mp4", _render_arguments, _run_render),
