@@ -409,6 +409,8 @@ def _benchmark_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--shard", metavar="I/N", help="every N-th run from the I-th (0-based), for N processes")
     p.add_argument("--overwrite", action="store_true", help="redo runs whose training configuration changed")
     p.add_argument("--list", action="store_true", help="print the runs and exit")
+    p.add_argument("--collect-only", action="store_true",
+                   help="collect the datasets of the selected runs and exit (before starting shards)")  # fmt: skip
 
 
 def _run_benchmark(args: argparse.Namespace) -> int:
@@ -429,7 +431,7 @@ def _run_benchmark(args: argparse.Namespace) -> int:
                                policy_overrides=dict(args.policy) or None, n_videos=args.videos,
                                eval_workers=args.eval_workers, train_threads=args.train_threads or None,
                                only=args.only, shard=args.shard,
-                               overwrite=args.overwrite)  # fmt: skip
+                               overwrite=args.overwrite, collect_only=args.collect_only)  # fmt: skip
     except (ValueError, protocol.RunConfigMismatchError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

@@ -538,6 +538,7 @@ def run_benchmark(
     only: Sequence[str] | None = None,
     shard: str | None = None,
     overwrite: bool = False,
+    collect_only: bool = False,
     build_tables: bool = True,
     print_fn: Callable[[str], None] = print,
     budget_s: float | None = None,
@@ -550,14 +551,15 @@ def run_benchmark(
                               eval_env_overrides=eval_env_overrides, policy_overrides=policy_overrides,
                               n_videos=n_videos, eval_workers=eval_workers, train_threads=train_threads,
                               only=only, shard=shard,
-                              overwrite=overwrite, build_tables=build_tables, print_fn=print_fn,
+                              overwrite=overwrite, collect_only=collect_only, build_tables=build_tables,
+                              print_fn=print_fn,
                               budget_s=budget_s)  # fmt: skip
 
 
 def _run_benchmark(out, preset, *, tasks, methods, seeds, demos, epochs, steps, batch_size, lr, eval_episodes,
                    device, experiment, transfer_shift_m, eval_env_overrides, policy_overrides, n_videos,
-                   eval_workers, train_threads, only, shard, overwrite, build_tables, print_fn,
-                   budget_s) -> dict:  # fmt: skip
+                   eval_workers, train_threads, only, shard, overwrite, collect_only, build_tables,
+                   print_fn, budget_s) -> dict:  # fmt: skip
     from sata.eval.rollout import evaluate, format_summary
 
     p = PRESETS[preset] if isinstance(preset, str) else preset
@@ -619,6 +621,8 @@ def _run_benchmark(out, preset, *, tasks, methods, seeds, demos, epochs, steps, 
         prog.say(f"demonstrations ready: {len(datasets[(task, ov)]['episodes'])} episodes, "
                  f"{datasets[(task, ov)]['frames']} frames ({_hms(time.perf_counter() - t0)})")  # fmt: skip
 
+    if collect_only:
+        return {"out": str(out), "preset": p.name, "datasets": list(datasets.values()), "runs": []}
     results = []
     for index, spec in enumerate(runs):
         prog.k = index + 1
