@@ -1,0 +1,89 @@
+"""The benchmark's bookkeeping without training: the plan of runs, selection, epochs -> steps, the loss curve read
+from a resumed train.log, and what a changed configuration does to an existing run folder."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from sata.experiments import protocol
+
+LOG = """[sata benchmark] session start_step=0 log_freq=2
+INFO ot_train.py:641 step:2 smpl:128 ep:2 epch:0.41 loss:82.933 grdn:366.043 lr:1.0e-04 updt_s:0.586 data_s:4.506
+Training:  50%|#####     | 4/8 [00:22<00:19]INFO step:4 smpl:256 ep:3 epch:0.82 loss:73.943 l1_loss:0.567
+INFO ot_train.py:641 step:6 smpl:384 ep:5 epch:1.22 loss:60.000 grdn:313.113 lr:1.0e-04 updt_s:1.0 data_s:0.1
+[sata benchmark] session start_step=4 log_freq=2
+INFO ot_train.py:641 step:6 smpl:384 ep:5 epch:1.22 loss:67.545 grdn:313.113 lr:1.0e-04 updt_s:1.0 data_s:0.1
+INFO ot_train.py:641 step:1K smpl:64K ep:5 epch:1.63 loss:50.000 grdn:300.0 lr:1.0e-04 updt_s:1.0 data_s:0.1
+"""
+
+
+def test_parse_loss_counts_steps_from_the_session_markers():
+    loss = protocol.parse_loss(LOG)
+    # Step 6 was logged, lost with the run (no checkpoint after step 4) and redone after resuming from step 4:
+    # the resumed value wins. "step:1K" is LeRobot's rounding; its step comes from the marker and the count.
+    assert loss["steps"] == [2, 4, 6, 8]
+    assert loss["loss"] == [82.933, 73.943, 67.545, 50.0]
+    assert loss["epoch"] == [0.41, 0.82, 1.22, 1.63]
+    assert loss["l1_loss"] == [None, 0.567, None, None]
+
+
+def test_steps_for_epochs():
+    assert protocol.steps_for(20, 1100, 64) == 344  # ceil(20 * 1100 / 64) = ceil(343.75)
+    assert protocol.steps_for(10, 64, 64) == 10
+    assert protocol.steps_for(0.001, 10, 64) == 1
+
+
+def test_plan_and_select():
+    cpu = protocol.PRESETS["cpu"]
+    runs = protocol.plan(cpu, ["usb_insert"], seeds=[0, 1])
+    methods = {r.method for r in runs}
+    assert set(protocol.MAIN_METHODS) <= methods  # Table I's methods everywhere
+    if protocol.ABLATION_TASK not in protocol.known_tasks():  # then the ablation runs on every task
+        assert methods == set(protocol.MAIN_METHODS) | set(protocol.ABLATION_METHODS)
+    assert [r.key for r in protocol.select(runs, only=["*/sata/seed1"])] == ["usb_insert/sata/seed1"]
+    assert protocol.select(runs, shard="1/2") == runs[1::2]
+    transfer = protocol.plan(cpu, ["usb_insert"], seeds=[0], experiment="transfer")
+    assert [r.method for r in transfer] == list(protocol.TRANSFER_METHODS)
+    assert protocol.run_dir("/b", transfer[0]).as_posix() == "/b/transfer/usb_insert/sata/seed0"
+    with pytest.raises(ValueError, match="known methods"):
+        protocol.plan(cpu, ["usb_insert"], ["nope"])
+    with pytest.raises(ValueError, match="known tasks"):
+        protocol.plan(cpu, ["nope"])
+    with pytest.raises(ValueError, match="shard"):
+        protocol.select(runs, shard="2/2")
+
+
+def test_transfer_regions_move_the_nominal_base_in_y():
+    source, target = protocol.transfer_regions("usb_insert", 0.08)
+    x, y, z = source["base_pos_m"]
+    assert target["base_pos_m"] == [x, pytest.approx(y + 0.16), z]
+
+
+def _config(**kw):
+    data = {"root": "/d", "repo_id": "local/x", "episodes": [0, 1], "frames": 100}
+    spec = protocol.RunSpec("usb_insert", "sata", 0)
+    base = dict(demos=2, epochs=None, steps=4, batch_size=2, lr=1e-4, device="cpu", eval_episodes=1)
+    return protocol.resolve_config(spec, protocol.PRESETS["cpu"], data, **{**base, **kw})
+
+
+def test_prepare_a_run_folder(tmp_path):
+    rdir = tmp_path / "run"
+    config = _config()
+    assert config["steps"] == 4 and config["epochs"] == 4 * 2 / 100
+    assert protocol._prepare(rdir, config, overwrite=False) == "new"
+    (rdir / "config.json").write_text(json.dumps(config))
+    (rdir / "eval.json").write_text("{}")
+    assert protocol._prepare(rdir, config, overwrite=False) == "done"
+    # Another git commit alone does not redo a run.
+    assert protocol._prepare(rdir, {**config, "git_commit": "other"}, overwrite=False) == "done"
+    # More evaluation episodes: evaluate again, keep the training.
+    (rdir / "train").mkdir()
+    assert protocol._prepare(rdir, _config(eval_episodes=5), overwrite=False) == "resume"
+    assert not (rdir / "eval.json").exists() and (rdir / "train").is_dir()
+    # Another training configuration: an error naming the keys, or a fresh folder with overwrite.
+    with pytest.raises(protocol.RunConfigMismatchError, match="steps"):
+        protocol._prepare(rdir, _config(steps=8), overwrite=False)
+    assert protocol._prepare(rdir, _config(steps=8), overwrite=True) == "new"
+    assert not (rdir / "train").exists()
