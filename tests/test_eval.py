@@ -1,0 +1,58 @@
+"""``sata eval`` with a stock LeRobot policy: ACT trained for two steps on a dataset recorded from one of our
+tasks, rolled out on evaluation seeds (disjoint from the dataset's collection seeds), with a video."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import av
+import pytest
+
+import sata  # noqa: F401  (MUJOCO_GL before mujoco)
+from sata.data.collect import collect, load_collection_metadata
+from sata.data.seeds import seed_kind
+from sata.eval.rollout import evaluate, resolve_checkpoint
+from sata.eval.stats import wilson_interval
+
+
+@pytest.fixture(scope="module")
+def act_checkpoint(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("act")
+    data, out = tmp / "data", tmp / "train"
+    collect("usb_insert", 2, data, repo_id="local/usb", progress=False)
+    lerobot_train = Path(sys.executable).parent / "lerobot-train"
+    env = {**os.environ, "HF_HUB_OFFLINE": "1", "HF_LEROBOT_HOME": str(tmp / "hf")}
+    cmd = [str(lerobot_train), "--policy.type=act", "--policy.pretrained_backbone_weights=null",
+           "--policy.chunk_size=10", "--policy.n_action_steps=10", "--policy.dim_model=64",
+           "--policy.dim_feedforward=128", "--policy.n_heads=2", "--policy.n_encoder_layers=1",
+           "--policy.n_decoder_layers=1", "--dataset.repo_id=local/usb", f"--dataset.root={data}", "--steps=2",
+           "--batch_size=2", "--num_workers=0", "--policy.device=cpu", "--policy.push_to_hub=false",
+           "--wandb.enable=false", "--save_freq=2", "--log_freq=1", f"--output_dir={out}"]  # fmt: skip
+    result = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=900, check=False)
+    assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
+    return data, out
+
+
+def test_stock_act_checkpoint_evaluates(act_checkpoint, tmp_path):
+    data, out = act_checkpoint
+    assert resolve_checkpoint(out) == out / "checkpoints" / "last" / "pretrained_model"
+    result = evaluate(out, "usb_insert", 2, video_dir=tmp_path / "videos", n_videos=1,
+                      env_overrides={"episode_s": 0.5})  # fmt: skip
+    assert result["policy_type"] == "act" and result["episodes"] == 2
+    records = result["episode_records"]
+    assert [seed_kind(r["seed"]) for r in records] == ["evaluation", "evaluation"]
+    collected = set(load_collection_metadata(data)["collection_seeds"])
+    assert not collected & {r["seed"] for r in records}
+    for r in records:
+        assert r["end_event"] in ("success", "timeout", "dropped") and r["time_s"] == pytest.approx(0.5, abs=0.04)
+    n_ok = sum(r["is_success"] for r in records)
+    assert result["success_rate"] == n_ok / 2
+    assert result["success_rate_ci"] == pytest.approx(list(wilson_interval(n_ok, 2)))
+    # One video, of the first episode: its first observation to its last, 15 steps at 30 Hz.
+    videos = sorted((tmp_path / "videos").glob("*.mp4"))
+    assert [v.name for v in videos] == [f"usb_insert_seed{records[0]['seed']}.mp4"]
+    with av.open(str(videos[0])) as container:
+        assert sum(1 for _ in container.decode(video=0)) == 16
