@@ -175,8 +175,7 @@ def _run_bench(args: argparse.Namespace) -> int:
         from sata.envs import TASKS
 
         for t in args.tasks or []:
-            if error := _known_task_or_exit(t):
-                print(f"error: {error}", file=sys.stderr)
+            if _report_unknown_task(t):
                 return 2
         result = sim.run(args.tasks or list(TASKS), args.steps)
         print(sim.format_table(result))
@@ -244,8 +243,7 @@ def _experts_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _run_experts(args: argparse.Namespace) -> int:
-    if error := _known_task_or_exit(args.task):
-        print(f"error: {error}", file=sys.stderr)
+    if _report_unknown_task(args.task):
         return 2
     from sata.eval.experts import experts_report, format_report
 
@@ -275,8 +273,7 @@ def _eval_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _run_eval(args: argparse.Namespace) -> int:
-    if error := _known_task_or_exit(args.task):
-        print(f"error: {error}", file=sys.stderr)
+    if _report_unknown_task(args.task):
         return 2
     from sata.eval.rollout import evaluate, format_summary
 
@@ -307,6 +304,14 @@ def _known_task_or_exit(task: str) -> str | None:
     return None
 
 
+def _report_unknown_task(task: str) -> bool:
+    """Prints the error and returns True when ``task`` is not a registered task (the exit status is then 2)."""
+    error = _known_task_or_exit(task)
+    if error:
+        print(f"error: {error}", file=sys.stderr)
+    return error is not None
+
+
 def _collect_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--task", required=True, help="task name (see sata.envs.TASKS)")
     p.add_argument("--episodes", type=int, required=True, help="number of successful episodes to record")
@@ -320,8 +325,7 @@ def _collect_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _run_collect(args: argparse.Namespace) -> int:
-    if error := _known_task_or_exit(args.task):
-        print(f"error: {error}", file=sys.stderr)
+    if _report_unknown_task(args.task):
         return 2
     from sata.data.collect import CollectionMismatchError, collect, load_collection_metadata
     from sata.data.seeds import SeedRangeError
@@ -352,8 +356,7 @@ def _render_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _run_render(args: argparse.Namespace) -> int:
-    if error := _known_task_or_exit(args.task):
-        print(f"error: {error}", file=sys.stderr)
+    if _report_unknown_task(args.task):
         return 2
     from sata.viz.video import render_episode
 

@@ -80,6 +80,7 @@ class SataEnv(gym.Env):
     task_description = ""
     config_class = TaskConfig
     grasped_body: str | None = None  # the body a grasp task holds between thumb and index from reset on
+    drop_m = 0.01  # a held body that moves this far in the hand (or touches the floor) has been dropped
 
     def __init__(self, config: TaskConfig | None = None, render_mode: str | None = "rgb_array", **overrides):
         config = config or self.config_class()
@@ -116,6 +117,9 @@ class SataEnv(gym.Env):
         self.observation_space = gym.spaces.Dict(spaces)
         self.T_world_base = np.eye(4)
         self._step = 0
+        if self.grasped_body is not None:
+            self._held_geoms = self.body_geoms(self.grasped_body)
+            self._floor_geoms = {self.model.geom("floor").id}
 
     # ---- what a task provides ------------------------------------------------------------------------
     def add_objects(self, spec: mujoco.MjSpec) -> None:
@@ -150,6 +154,8 @@ class SataEnv(gym.Env):
         self.model.body_quat[self._base_body] = _quat(self.T_world_base[:3, :3])
         self.robot.reset()
         self.reset_task(rng)
+        if self.grasped_body is not None:
+            self._T_palm_held_start = self.object_in_palm(self.grasped_body)
         self._step = 0
         self._first_contact_step: int | None = None
         self._best_progress = -math.inf
@@ -215,6 +221,15 @@ class SataEnv(gym.Env):
 
     def palm_pose(self) -> np.ndarray:
         return body_pose(self.data, HAND_BASE_LINK)
+
+    def object_in_palm(self, body: str) -> np.ndarray:
+        """(4, 4) pose of ``body`` in the palm (hand) frame: the in-hand pose (privileged)."""
+        return np.linalg.solve(self.palm_pose(), self.body_pose(body))
+
+    def held_dropped(self) -> bool:
+        """The grasped body moved more than ``drop_m`` in the hand since reset, or touches the floor."""
+        moved = np.linalg.norm(self.object_in_palm(self.grasped_body)[:3, 3] - self._T_palm_held_start[:3, 3])
+        return bool(moved > self.drop_m or self.geoms_in_contact(self._held_geoms, self._floor_geoms))
 
     def arm_q_for_palm(self, T_world_palm: np.ndarray, q_near: np.ndarray | None = None) -> np.ndarray:
         return arm_q_for_palm(T_world_palm, self.T_world_base, q_near)

@@ -103,7 +103,7 @@ class BulbInstallEnv(SataEnv):
     config_class = BulbInstallConfig
 
     def add_objects(self, spec: mujoco.MjSpec) -> None:
-        c = self.config if hasattr(self, "config") else BulbInstallConfig()
+        c = self.config  # set before the robot's spec is built
         bulb = spec.worldbody.add_body(name="bulb", pos=[0, 0, 1.0])
         bulb.add_freejoint(name="bulb_free")
         cyl = mujoco.mjtGeom.mjGEOM_CYLINDER
@@ -155,9 +155,7 @@ class BulbInstallEnv(SataEnv):
 
     def __init__(self, config: BulbInstallConfig | None = None, **kw):
         super().__init__(config, **kw)
-        self._bulb_geoms = self.body_geoms("bulb")
         self._socket_geoms = self.body_geoms("socket") | self.body_geoms("socket_thread")
-        self._floor = {self.model.geom("floor").id}
         self._socket_mocap = self.model.body("socket").mocapid[0]
         self._thread_mocap = self.model.body("socket_thread").mocapid[0]
         self.T_world_socket = np.eye(4)
@@ -198,7 +196,6 @@ class BulbInstallEnv(SataEnv):
         self.turn_rad = 0.0
         self._set_floor()
         mujoco.mj_forward(self.model, self.data)
-        self.T_palm_bulb_start = object_in_palm(self, "bulb")
         self._phi = self._bulb_angle()
 
     # ---- the thread ----------------------------------------------------------------------------------
@@ -247,11 +244,8 @@ class BulbInstallEnv(SataEnv):
         p = self.tip_in_socket()
         inside = math.hypot(p[1], p[2]) < BORE_RADIUS_M
         success = inside and self.turn_rad >= c.engage_turn_rad and p[0] >= self.engaged_depth()
-        moved = np.linalg.norm(object_in_palm(self, "bulb")[:3, 3] - self.T_palm_bulb_start[:3, 3])
-        failure = None
-        if moved > 0.01 or self.geoms_in_contact(self._bulb_geoms, self._floor):
-            failure = "dropped"
-        contact = self.geoms_in_contact(self._bulb_geoms, self._socket_geoms)
+        failure = "dropped" if self.held_dropped() else None
+        contact = self.geoms_in_contact(self._held_geoms, self._socket_geoms)
         return TaskEvents(success=bool(success), failure=failure, contact=contact, progress_m=float(p[0]))
 
     def task_state(self) -> dict:

@@ -49,7 +49,7 @@ from scipy.spatial.transform import Rotation
 from sata.envs.base import SataEnv, TaskConfig, TaskEvents
 from sata.envs.experts import PoseServoExpert
 from sata.envs.grasp import hand_q
-from sata.robot import ARM_JOINTS, HAND_BASE_LINK
+from sata.robot import ARM_JOINTS
 from sata.sim.robot import PAD_CONTACT
 
 CARD_HALF_M = (0.044, 0.0315, 0.0003)
@@ -102,7 +102,7 @@ class CardSlideEnv(SataEnv):
     config_class = CardSlideConfig
 
     def add_objects(self, spec: mujoco.MjSpec) -> None:
-        c = self.config if hasattr(self, "config") else CardSlideConfig()
+        c = self.config  # set before the robot's spec is built
         table = spec.worldbody.add_geom(name="table", type=mujoco.mjtGeom.mjGEOM_BOX, pos=[0.3, 0, TABLE_TOP_M / 2],
                                         size=[0.25, 0.3, TABLE_TOP_M / 2], rgba=[0.55, 0.4, 0.3, 1])  # fmt: skip
         table.friction = [0.5, 0.005, 0.0001]
@@ -141,7 +141,7 @@ class CardSlideEnv(SataEnv):
         self.q_hand_closed = hand_q(CARD_POSE)
         # The pad in the palm with the thumb's servos at their targets (undeflected): the tool frame's belief.
         self.robot.reset(self.q_hand_closed)
-        self.T_palm_pad_nominal = np.linalg.solve(self.body_pose(HAND_BASE_LINK), self.body_pose("thumb_tactile"))
+        self.T_palm_pad_nominal = self.object_in_palm("thumb_tactile")
         self.normal_force_n = 0.0
 
     # ---- the deck ------------------------------------------------------------------------------------

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from sata.robot import HAND_BASE_LINK, PINCH_POSE, ROBOT_JOINTS
+from sata.robot import PINCH_POSE, ROBOT_JOINTS
 
 # Thumb and index joints (rad) of pinches with the pad surfaces the named gap apart (design_pinch, 10 seeds).
 PINCH_OPEN: dict[str, dict[str, float]] = {
@@ -77,7 +77,7 @@ def acquire_pinch(
 
 def object_in_palm(env, body: str) -> np.ndarray:
     """(4, 4) pose of ``body`` in the palm (hand) frame: the in-hand pose (privileged)."""
-    return np.linalg.solve(env.body_pose(HAND_BASE_LINK), env.body_pose(body))
+    return env.object_in_palm(body)
 
 
 def grasp_in_pinch(env, body: str, free_joint: str, T_pinch_nominal: np.ndarray, offset: np.ndarray) -> np.ndarray:

@@ -56,7 +56,7 @@ class UsbInsertEnv(SataEnv):
     grasped_body = "plug"
 
     def add_objects(self, spec: mujoco.MjSpec) -> None:
-        c = self.config if hasattr(self, "config") else UsbInsertConfig()
+        c = self.config  # set before the robot's spec is built
         plug = spec.worldbody.add_body(name="plug", pos=[0, 0, 1.0])
         plug.add_freejoint(name="plug_free")
         g = plug.add_geom(name="plug_geom", type=mujoco.mjtGeom.mjGEOM_BOX, size=list(PLUG_HALF_M),
@@ -79,19 +79,16 @@ class UsbInsertEnv(SataEnv):
 
     def __init__(self, config: UsbInsertConfig | None = None, **kw):
         super().__init__(config, **kw)
-        self._plug_geoms = self.body_geoms("plug")
         self._port_geoms = self.body_geoms("port")
-        self._floor = {self.model.geom("floor").id}
         self._port_mocap = self.model.body("port").mocapid[0]
-        self.T_palm_plug_nominal = None
         self.T_palm_plug_nominal = self._calibrate_nominal_grasp()
 
     def _calibrate_nominal_grasp(self) -> np.ndarray:
         """The in-hand plug pose a grasp with no offset settles to: what the blind expert assumes."""
-        self._grasp(np.zeros(3), base_only=True)
+        self._grasp(np.zeros(3))
         return object_in_palm(self, "plug")
 
-    def _grasp(self, offset: np.ndarray, base_only: bool = False) -> np.ndarray:
+    def _grasp(self, offset: np.ndarray) -> np.ndarray:
         """Acquires the plug at ``offset`` = (dx m, dy m, yaw rad) in the pinch; returns the nominal plug pose."""
         T_nominal = np.eye(4)
         T_nominal[0, 3] = self.config.grasp_x_m
@@ -116,7 +113,6 @@ class UsbInsertEnv(SataEnv):
         mujoco.mju_mat2Quat(q, R.reshape(-1))
         self.data.mocap_quat[self._port_mocap] = q
         mujoco.mj_forward(self.model, self.data)
-        self.T_palm_plug_start = object_in_palm(self, "plug")
 
     def tip_in_port(self) -> np.ndarray:
         tip = self.body_pose("plug") @ np.array([PLUG_HALF_M[0], 0, 0, 1.0])
@@ -126,11 +122,8 @@ class UsbInsertEnv(SataEnv):
         p = self.tip_in_port()
         inside = abs(p[1]) < SLOT_HALF_M[0] and abs(p[2]) < SLOT_HALF_M[1]
         success = inside and p[0] >= self.config.success_depth_m
-        moved = np.linalg.norm(object_in_palm(self, "plug")[:3, 3] - self.T_palm_plug_start[:3, 3])
-        failure = None
-        if moved > 0.01 or self.geoms_in_contact(self._plug_geoms, self._floor):
-            failure = "dropped"
-        contact = self.geoms_in_contact(self._plug_geoms, self._port_geoms)
+        failure = "dropped" if self.held_dropped() else None
+        contact = self.geoms_in_contact(self._held_geoms, self._port_geoms)
         return TaskEvents(success=bool(success), failure=failure, contact=contact, progress_m=float(p[0]))
 
     def task_state(self) -> dict:

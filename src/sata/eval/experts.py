@@ -7,7 +7,6 @@ Episodes are spread over worker processes; each builds its own environment.
 
 from __future__ import annotations
 
-import json
 import math
 import multiprocessing as mp
 from collections.abc import Iterable
@@ -84,7 +83,3 @@ def format_report(r: dict) -> str:
         return f"{name:<8} SR {s['success_rate']:.2f} [{lo:.2f}, {hi:.2f}]  FC {fc:.2f}  time {time_s}"
 
     return "\n".join([f"{r['task']}: {r['episodes']} episodes", row("expert", r["expert"]), row("blind", r["blind"])])
-
-
-def dumps(r: dict) -> str:
-    return json.dumps(r, indent=2)
