@@ -179,3 +179,44 @@ def test_a_dataset_without_tactile_images_is_told_what_it_has():
     )
     with pytest.raises(ValueError, match=r"needs tactile images .* the inputs are: \['observation.images.head'"):
         SataPolicy(cfg)
+
+
+def _lerobot_stats_of_a_constant_joint():
+    """LeRobot's own statistics of an action whose joint 0 never moves (1.2345 rad) and joint 1 does: float32
+    sums make its aggregated mean differ from the constant by a rounding error (std 0)."""
+    import numpy as np
+    from lerobot.datasets.compute_stats import aggregate_stats, get_feature_stats
+
+    rng = np.random.default_rng(0)
+    episodes, actions = [], []
+    for _ in range(5):
+        moving = rng.normal(0.3, 0.1, 60)
+        a = np.stack([np.full(60, 1.2345), moving] + [np.zeros(60)] * (len(ROBOT_JOINTS) - 2), 1)  # (T, J)
+        a = a.astype(np.float32)
+        actions.append(a)
+        episodes.append({"action": get_feature_stats(a, axis=0, keepdims=False)})
+    stats = aggregate_stats(episodes)
+    return {k: {s: torch.as_tensor(v) for s, v in d.items()} for k, d in stats.items()}, np.concatenate(actions)
+
+
+def test_a_joint_that_never_moves_normalises_to_zero():
+    from lerobot.processor import make_default_pre_post_processors
+
+    from sata.policies.sata import make_sata_pre_post_processors
+
+    stats, actions = _lerobot_stats_of_a_constant_joint()
+    config = make_config("vision_only")
+    batch = {"action": torch.as_tensor(actions[:4]), "observation.state": torch.zeros(4, len(ROBOT_JOINTS))}
+    # LeRobot's default pipeline turns the constant into a large constant (the rounding error / 1e-8).
+    stock, _ = make_default_pre_post_processors(config, stats)
+    assert stock(dict(batch))["action"][:, 0].abs().min() > 1.0
+    pre, post = make_sata_pre_post_processors(config, stats)
+    z = pre(dict(batch))["action"]  # (4, J)
+    assert z[:, 0].abs().max() < 1e-3
+    # The moving joint is normalised with the data's own mean and std (float64, by hand).
+    moving = actions[:, 1].astype("float64")
+    expected = (actions[:4, 1] - moving.mean()) / moving.std()
+    torch.testing.assert_close(z[:, 1], torch.as_tensor(expected, dtype=torch.float32), rtol=0, atol=1e-4)
+    # Unnormalising gives the constant back; the caller's statistics are untouched.
+    torch.testing.assert_close(post(z)[:, 0], torch.full((4,), 1.2345), rtol=0, atol=1e-6)
+    assert float(stats["action"]["std"][0]) == 0.0

@@ -132,6 +132,13 @@ class SataConfig(PreTrainedConfig):
         }
     )
 
+    # Smallest standard deviation the normalisation divides by (feature units: rad, m, image intensity in
+    # [0, 1]). LeRobot computes std as sqrt(E[x^2] - E[x]^2) in float32, so a joint that never moves gets a
+    # std of 0 to 2e-3 instead of 0 and its mean a float32 rounding error; dividing by std + 1e-8 then turns the
+    # constant into a large constant target (32 in our card_slide data) that dominates the L1 loss. Used for
+    # actions and images (the pipeline) and for the state token (the model).
+    normalization_std_floor: float = 1e-3
+
     # ---- training (the paper: Adam at 1e-4)
     optimizer_lr: float = 1e-4
     optimizer_weight_decay: float = 0.0
@@ -164,6 +171,8 @@ class SataConfig(PreTrainedConfig):
             raise ValueError(f"n_action_steps ({self.n_action_steps}) exceeds chunk_size ({self.chunk_size})")
         if self.temporal_ensemble_coeff is not None and self.n_action_steps != 1:
             raise ValueError("temporal ensembling queries the policy every step: set n_action_steps=1")
+        if not self.normalization_std_floor > 0:
+            raise ValueError(f"normalization_std_floor={self.normalization_std_floor}: expected a positive number")
         if self.n_obs_steps != 1:
             raise ValueError(f"n_obs_steps={self.n_obs_steps}: only the current observation is supported")
 

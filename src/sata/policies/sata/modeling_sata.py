@@ -226,7 +226,7 @@ class SataModel(nn.Module):
         cfg = self.config
         state = batch[OBS_STATE]  # (B, J) raw
         B = state.shape[0]
-        state_n = (state - self.state_mean) / self.state_std.clamp_min(1e-4)  # (B, J)
+        state_n = (state - self.state_mean) / self.state_std.clamp_min(cfg.normalization_std_floor)  # (B, J)
 
         if cfg.use_vae and self.training and ACTION in batch:
             cls = self.vae_encoder_cls_embed.weight.expand(B, 1, -1)  # (B, 1, D)
