@@ -16,9 +16,7 @@ from lerobot.processor import PolicyAction, PolicyProcessorPipeline, make_defaul
 from sata.policies.sata.configuration_sata import SataConfig
 
 
-def floor_std(
-    dataset_stats: dict[str, dict[str, Any]] | None, floor: float
-) -> dict[str, dict[str, Any]] | None:
+def floor_std(dataset_stats: dict[str, dict[str, Any]] | None, floor: float) -> dict[str, dict[str, Any]] | None:
     """A copy of ``dataset_stats`` whose every ``std`` is at least ``floor``, and whose ``mean`` is replaced
     by the midpoint of ``min`` and ``max`` where the feature never varies (``max - min < floor``), so that a
     constant normalises to 0. The input is not modified."""
