@@ -37,6 +37,8 @@ def test_tiny_benchmark_end_to_end(tmp_path):
         ev = json.loads((rdir / "eval.json").read_text())
         assert ev["episodes"] == 1 and ev["policy_method"] == method and ev["train_step"] == 2
         assert ev["episode_records"][0]["time_s"] <= 1.0 + 1e-6
+        record = ev["episode_records"][0]
+        assert ev["end_events"] == {record["end_event"]: 1} and ev["progress"] == record["progress"]
 
     # The tables were built from the JSON, and agree with it.
     with open(out / "tables/table1.csv") as f:
@@ -54,6 +56,17 @@ def test_tiny_benchmark_end_to_end(tmp_path):
     # Restarted: both runs are finished with the same configuration, so nothing is trained again.
     again = protocol.run_benchmark(out, "cpu", **{**kw, "print_fn": lambda s: None})
     assert [r["status"] for r in again["runs"]] == ["skipped", "skipped"]
+    # The failure-mode table counts the same end events.
+    with open(out / "tables/failures.csv") as f:
+        failures = {(r["metric"], r["method"]): r for r in csv.DictReader(f)}
+    for method in ("sata", "vision_only"):
+        ev = json.loads((out / "runs/usb_insert" / method / "seed0/eval.json").read_text())
+        (event,) = ev["end_events"]
+        assert float(failures[(f"end_event={event}", method)]["mean"]) == 1.0
+    # --reevaluate evaluates again and keeps the training.
+    again = protocol.run_benchmark(out, "cpu", **{**kw, "print_fn": lambda s: None, "reevaluate": True})
+    assert [r["status"] for r in again["runs"]] == ["ran", "ran"]
+    assert all(r["train_wall_s"] == 0.0 for r in again["runs"])
 
 
 def test_train_entry_reads_the_same_action_chunks(tmp_path):

@@ -4,6 +4,8 @@ its scripted expert succeeds; the arm's inverse kinematics agrees with MuJoCo's 
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pytest
 
@@ -118,12 +120,19 @@ def test_expert_succeeds(task):
         obs, info = env.reset(seed=seed)
         expert = env.make_expert()
         expert.reset()
-        done = False
+        done, progress, best_fan = False, [info["progress"]], 0.0
         while not done:
             obs, _, term, trunc, info = env.step(expert.act(obs))
             done = term or trunc
+            progress.append(info["progress"])
+            if task == "card_slide" and not done:
+                best_fan = max(best_fan, env.fan_angle() / env.fan_target_rad)
+                assert info["progress"] == pytest.approx(min(best_fan, 1.0), abs=1e-9)
         assert info["is_success"], (seed, info)
         assert 0 < info["completion_time_s"] <= env.config.episode_s
+        # Graded progress: 0 at reset, never decreasing, 1 at success.
+        assert progress[0] == 0.0 and progress[-1] == 1.0
+        assert all(b >= a for a, b in itertools.pairwise(progress))
     env.close()
 
 

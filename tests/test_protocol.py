@@ -82,6 +82,12 @@ def test_prepare_a_run_folder(tmp_path):
     (rdir / "train").mkdir()
     assert protocol._prepare(rdir, _config(eval_episodes=5), overwrite=False) == "resume"
     assert not (rdir / "eval.json").exists() and (rdir / "train").is_dir()
+    # --reevaluate: the same configuration, evaluated again with the training kept.
+    (rdir / "config.json").write_text(json.dumps(_config(eval_episodes=5)))
+    (rdir / "eval.json").write_text("{}")
+    assert protocol._prepare(rdir, _config(eval_episodes=5), overwrite=False) == "done"
+    assert protocol._prepare(rdir, _config(eval_episodes=5), overwrite=False, reevaluate=True) == "resume"
+    assert not (rdir / "eval.json").exists() and (rdir / "train").is_dir()
     # Another training configuration: an error naming the keys, or a fresh folder with overwrite.
     with pytest.raises(protocol.RunConfigMismatchError, match="steps"):
         protocol._prepare(rdir, _config(steps=8), overwrite=False)

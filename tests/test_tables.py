@@ -50,6 +50,19 @@ def test_summarize_counts_episodes():
     assert s["completion_time_s"] == 4.0
 
 
+def test_summarize_progress_and_end_events():
+    events = ["success"] * 3 + ["timeout"] * 2 + ["bent"]
+    progress = [1.0, 1.0, 1.0, 0.5, 0.2, 0.3]  # mean 4.0 / 6 = 0.6667
+    eps = [{"is_success": e == "success", "first_contact_success": e == "success",
+            "completion_time_s": 2.0 if e == "success" else math.nan, "end_event": e, "progress": p}
+           for e, p in zip(events, progress, strict=True)]  # fmt: skip
+    s = summarize(eps)
+    assert s["end_events"] == {"bent": 1, "success": 3, "timeout": 2}
+    _, lo, hi = mean_interval(progress)
+    assert s["progress"] == pytest.approx(4.0 / 6) and s["progress_ci"] == pytest.approx([lo, min(hi, 1.0)])
+    assert "progress" not in summarize([{k: v for k, v in e.items() if k != "progress"} for e in eps])
+
+
 def _runs():
     return tables.load_runs(FIXTURES)
 
@@ -134,11 +147,31 @@ def test_transfer_table():
     assert body[1] == ["SaTA (Ours)", "90 [60, 98]", "70 [40, 89]", "20 [6, 51]", "10 [2, 40]"]
 
 
+def test_failure_table():
+    md, rows, sources = tables.failure_table(_runs())
+    usb = md.split("### USB Insertion")[1]
+    body = _md_rows(usb)
+    # Columns: success first, the failures in alphabetical order, timeout last.
+    assert body[0] == ["Method", "Progress (%)", "success (%)", "dropped (%)", "timeout (%)"]
+    # vision_only: one seed, 3 dropped and 7 timeouts of 10; its own progress interval.
+    assert body[1] == ["Vision Only", "25 [10, 40]", "0", "30", "70"]
+    # sata: two seeds pooled, 8 + 6 successes, 0 + 4 dropped, 2 + 0 timeouts of 20 episodes; progress the mean
+    # of 0.9 and 0.7 with a t interval over the seeds (0.8 +- 0.1 x 12.706, clipped to [0, 1]).
+    assert body[2] == ["SaTA (Ours)", "80 [0, 100]", "70", "20", "10"]
+    # card_slide's fixtures report neither: a row of "-".
+    card = _md_rows(md.split("### Card Sliding")[1].split("###")[0])
+    assert card[0] == ["Method", "Progress (%)"] and card[1] == ["SaTA (Ours)", "-"]
+    by = {(r["task"], r["metric"], r["method"]): r for r in rows}
+    assert by[("usb_insert", "end_event=dropped", "sata")]["mean"] == "0.2"
+    assert sources["failures/usb_insert/progress/sata"] == [
+        "runs/usb_insert/sata/seed0/eval.json", "runs/usb_insert/sata/seed1/eval.json"]  # fmt: skip
+
+
 def test_build_writes_tables_sources_and_plots(tmp_path):
     out = tmp_path / "bench"
     shutil.copytree(FIXTURES, out)
     written = tables.build(out)
-    for name in ("table1.md", "table1.csv", "table2.md", "table2.csv", "transfer.md", "transfer.csv",
+    for name in ("table1.md", "table1.csv", "table2.md", "table2.csv", "transfer.md", "transfer.csv", "failures.md",
                  "sources.json", "success_rate.png", "loss.png", "transfer_success_rate.png"):  # fmt: skip
         assert (out / "tables" / name).is_file(), name
         assert written[name] == str(out / "tables" / name)

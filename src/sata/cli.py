@@ -417,6 +417,9 @@ def _benchmark_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--only", nargs="+", metavar="TASK/METHOD/SEEDk", help="only these runs (* matches a part)")
     p.add_argument("--shard", metavar="I/N", help="every N-th run from the I-th (0-based), for N processes")
     p.add_argument("--overwrite", action="store_true", help="redo runs whose training configuration changed")
+    p.add_argument("--reevaluate", action="store_true",
+                   help="evaluate finished runs again, reusing their trained checkpoints (after a change to the "
+                   "evaluation code)")  # fmt: skip
     p.add_argument("--list", action="store_true", help="print the runs and exit")
     p.add_argument("--collect-only", action="store_true",
                    help="collect the datasets of the selected runs and exit (before starting shards)")  # fmt: skip
@@ -440,7 +443,8 @@ def _run_benchmark(args: argparse.Namespace) -> int:
                                policy_overrides=dict(args.policy) or None, n_videos=args.videos,
                                eval_workers=args.eval_workers, train_threads=args.train_threads or None,
                                only=args.only, shard=args.shard,
-                               overwrite=args.overwrite, collect_only=args.collect_only)  # fmt: skip
+                               overwrite=args.overwrite, reevaluate=args.reevaluate,
+                               collect_only=args.collect_only)  # fmt: skip
     except (ValueError, protocol.RunConfigMismatchError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

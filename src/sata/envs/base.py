@@ -55,6 +55,9 @@ class TaskEvents:
     failure: str | None = None  # the name of a failure event (the episode ends), e.g. "dropped"
     contact: bool = False  # the held object (or the thumb) touches the target this step
     progress_m: float = 0.0  # task progress along the approach (m), larger is further; for first contact
+    # How much of the task is done, in [0, 1] (1 at success): each task defines it (its module docstring). The
+    # episode reports the largest value reached, a graded measure for comparing policies that rarely succeed.
+    progress: float = 0.0
 
 
 def _quat(R: np.ndarray) -> np.ndarray:
@@ -159,6 +162,7 @@ class SataEnv(gym.Env):
         self._step = 0
         self._first_contact_step: int | None = None
         self._best_progress = -math.inf
+        self._max_progress = 0.0
         self._backed_off = False
         self._success_step: int | None = None
         self._end_event: str | None = None
@@ -175,6 +179,7 @@ class SataEnv(gym.Env):
         self._step += 1
         ev = self.evaluate()
         self._track_first_contact(ev)
+        self._max_progress = max(self._max_progress, 1.0 if ev.success else min(max(ev.progress, 0.0), 1.0))
         terminated = ev.success or ev.failure is not None
         truncated = not terminated and self._step >= self.max_steps
         if ev.success:
@@ -203,6 +208,7 @@ class SataEnv(gym.Env):
             "end_event": self._end_event,
             "first_contact_time_s": None if self._first_contact_step is None else self._first_contact_step * self.dt_s,
             "time_s": self._step * self.dt_s,
+            "progress": self._max_progress,  # the largest TaskEvents.progress so far, in [0, 1]
         }
 
     def _observation(self) -> dict[str, np.ndarray]:

@@ -33,7 +33,9 @@ a random tilt in the grasp, which touch reveals.
   misaligned bulb whose thread never catches, ends in ``timeout``. Contact: any bulb geom touches the socket
   (walls, rim or floor). Progress (for first contact): the base tip's depth along the socket axis, which a good
   attempt only increases (in through the bore, then deeper as the thread turns); first-contact success is
-  success without it falling back more than 2 mm after the first contact (TaskConfig.backoff_m).
+  success without it falling back more than 2 mm after the first contact (TaskConfig.backoff_m). Graded
+  progress (``info["progress"]``): half the base tip's depth inside the bore as a fraction of the engaged
+  depth, plus half the thread's turn as a fraction of a quarter turn (the largest value of the episode).
 """
 
 from __future__ import annotations
@@ -246,7 +248,12 @@ class BulbInstallEnv(SataEnv):
         success = inside and self.turn_rad >= c.engage_turn_rad and p[0] >= self.engaged_depth()
         failure = "dropped" if self.held_dropped() else None
         contact = self.geoms_in_contact(self._held_geoms, self._socket_geoms)
-        return TaskEvents(success=bool(success), failure=failure, contact=contact, progress_m=float(p[0]))
+        # Progress: half for the base tip's depth in the bore (a fraction of the engaged depth, 0 outside the
+        # bore), half for the thread's turn (a fraction of engage_turn_rad).
+        depth = min(max(p[0], 0.0) / self.engaged_depth(), 1.0) if inside else 0.0
+        progress = 0.5 * depth + 0.5 * min(self.turn_rad / c.engage_turn_rad, 1.0)
+        return TaskEvents(success=bool(success), failure=failure, contact=contact, progress_m=float(p[0]),
+                          progress=float(progress))  # fmt: skip
 
     def task_state(self) -> dict:
         return {"grasp_offset": self.grasp_offset.tolist(), "T_world_socket": self.T_world_socket.tolist(),

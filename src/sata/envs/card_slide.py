@@ -34,7 +34,9 @@ surface scatters the deck.
   (the thumb's pad centre outside the card's outline while the thumb touches the card, any hand geom touching
   the deck, the table or the floor, a hand geom other than the thumb's touching the card, or the card fanned
   more than ``overshoot_deg`` past the target: pushed off the deck). Contact (for first contact): a thumb geom
-  touches the card. Progress: the arc length (m) of the card's far corner, fan angle x 108 mm.
+  touches the card. Progress: the arc length (m) of the card's far corner, fan angle x 108 mm. Graded
+  progress (``info["progress"]``): the largest fan angle reached as a fraction of the target (1 at success;
+  a card fanned to the target but not released, or pushed past it, also reaches 1).
 """
 
 from __future__ import annotations
@@ -240,8 +242,10 @@ class CardSlideEnv(SataEnv):
         elif (thumb and off_card) or other or obstacle or angle > self.fan_target_rad + math.radians(c.overshoot_deg):
             failure = "scattered"
         success = self._touched and not thumb and abs(angle - self.fan_target_rad) <= math.radians(c.fan_tol_deg)
+        # Progress: how far the card has been fanned, as a fraction of the target angle (capped at 1 by the base).
+        progress = max(angle, 0.0) / self.fan_target_rad
         return TaskEvents(success=bool(success and failure is None), failure=failure, contact=thumb,
-                          progress_m=float(angle * CARD_RADIUS_M))  # fmt: skip
+                          progress_m=float(angle * CARD_RADIUS_M), progress=float(progress))  # fmt: skip
 
     def task_state(self) -> dict:
         return {**self.deck_params, "T_world_deck": self.T_world_deck.tolist(),

@@ -10,7 +10,9 @@ pose (a static body) instead of a plug held by a second hand; the bimanual versi
   the plug, yaw about the pinch normal) and the port's pose (position and direction around the nominal
   approach).
 - Success: the plug's tip at least ``success_depth_m`` inside the slot. Failure: ``dropped`` (the plug moved
-  more than 10 mm in the hand, or touched the floor). Progress (for first contact): the tip's depth.
+  more than 10 mm in the hand, or touched the floor). Progress (for first contact): the tip's depth. Graded
+  progress (``info["progress"]``): the largest depth of the tip inside the slot as a fraction of
+  ``success_depth_m`` (0 until the tip is inside the slot's outline).
 """
 
 from __future__ import annotations
@@ -124,7 +126,10 @@ class UsbInsertEnv(SataEnv):
         success = inside and p[0] >= self.config.success_depth_m
         failure = "dropped" if self.held_dropped() else None
         contact = self.geoms_in_contact(self._held_geoms, self._port_geoms)
-        return TaskEvents(success=bool(success), failure=failure, contact=contact, progress_m=float(p[0]))
+        # Progress: the tip's depth in the slot as a fraction of the success depth (0 outside the slot).
+        progress = max(p[0], 0.0) / self.config.success_depth_m if inside else 0.0
+        return TaskEvents(success=bool(success), failure=failure, contact=contact, progress_m=float(p[0]),
+                          progress=float(progress))  # fmt: skip
 
     def task_state(self) -> dict:
         return {"grasp_offset": self.grasp_offset.tolist(), "T_world_port": self.T_world_port.tolist(),

@@ -95,7 +95,7 @@ def _episodes(args: tuple) -> list[dict]:
             done = terminated or truncated
         record = {"seed": seed, "wall_s": time.perf_counter() - t0}
         record.update({k: info[k] for k in ("is_success", "first_contact_success", "completion_time_s", "end_event",
-                                            "first_contact_time_s", "time_s")})  # fmt: skip
+                                            "first_contact_time_s", "time_s", "progress")})  # fmt: skip
         if frames is not None:
             from sata.viz.video import VIDEO_CAMERA_SCALE, compose_frame, write_video
 
@@ -160,4 +160,5 @@ def format_summary(result: dict) -> str:
     return (f"{result['task']} ({result['policy_type']}"
             + (f"/{result['policy_method']}" if result.get("policy_method") else "") + f"), {result['episodes']} "
             f"episodes: SR {result['success_rate']:.2f} [{lo:.2f}, {hi:.2f}]  FC "
-            f"{result['first_contact_success_rate']:.2f} [{flo:.2f}, {fhi:.2f}]  time {time_s}")  # fmt: skip
+            f"{result['first_contact_success_rate']:.2f} [{flo:.2f}, {fhi:.2f}]  time {time_s}"
+            + (f"  progress {result['progress']:.2f}" if "progress" in result else ""))  # fmt: skip

@@ -33,12 +33,25 @@ def mean_interval(values: list[float], confidence: float = 0.95) -> tuple[float,
 
 
 def summarize(episodes: list[dict], confidence: float = 0.95) -> dict:
-    """SR, FC (rates with Wilson intervals) and completion time over successes (mean with a t interval)."""
+    """SR, FC (rates with Wilson intervals), completion time over successes and graded progress over all
+    episodes (means with t intervals), and how the episodes ended (``end_events``: event -> count). Progress
+    and end events are left out when the records lack them."""
     n = len(episodes)
     sr = sum(bool(e["is_success"]) for e in episodes)
     fc = sum(bool(e["first_contact_success"]) for e in episodes)
     times = [float(e["completion_time_s"]) for e in episodes if e["is_success"]]
     t_mean, t_lo, t_hi = mean_interval(times, confidence)
+    extra: dict = {}
+    if episodes and all("progress" in e for e in episodes):
+        p_mean, p_lo, p_hi = mean_interval([float(e["progress"]) for e in episodes], confidence)
+        if len(episodes) >= 2:
+            p_lo, p_hi = max(0.0, p_lo), min(1.0, p_hi)
+        extra.update({"progress": p_mean, "progress_ci": [p_lo, p_hi]})
+    if episodes and all("end_event" in e for e in episodes):
+        events: dict[str, int] = {}
+        for e in episodes:
+            events[str(e["end_event"])] = events.get(str(e["end_event"]), 0) + 1
+        extra["end_events"] = dict(sorted(events.items()))
     return {
         "episodes": n,
         "success_rate": sr / n if n else math.nan,
@@ -47,5 +60,6 @@ def summarize(episodes: list[dict], confidence: float = 0.95) -> dict:
         "first_contact_success_rate_ci": list(wilson_interval(fc, n, confidence)),
         "completion_time_s": t_mean,
         "completion_time_s_ci": [t_lo, t_hi],
+        **extra,
         "confidence": confidence,
     }

@@ -538,6 +538,7 @@ def run_benchmark(
     only: Sequence[str] | None = None,
     shard: str | None = None,
     overwrite: bool = False,
+    reevaluate: bool = False,
     collect_only: bool = False,
     build_tables: bool = True,
     print_fn: Callable[[str], None] = print,
@@ -551,14 +552,15 @@ def run_benchmark(
                               eval_env_overrides=eval_env_overrides, policy_overrides=policy_overrides,
                               n_videos=n_videos, eval_workers=eval_workers, train_threads=train_threads,
                               only=only, shard=shard,
-                              overwrite=overwrite, collect_only=collect_only, build_tables=build_tables,
+                              overwrite=overwrite, reevaluate=reevaluate, collect_only=collect_only,
+                              build_tables=build_tables,
                               print_fn=print_fn,
                               budget_s=budget_s)  # fmt: skip
 
 
 def _run_benchmark(out, preset, *, tasks, methods, seeds, demos, epochs, steps, batch_size, lr, eval_episodes,
                    device, experiment, transfer_shift_m, eval_env_overrides, policy_overrides, n_videos,
-                   eval_workers, train_threads, only, shard, overwrite, collect_only, build_tables,
+                   eval_workers, train_threads, only, shard, overwrite, reevaluate, collect_only, build_tables,
                    print_fn, budget_s) -> dict:  # fmt: skip
     from sata.eval.rollout import evaluate, format_summary
 
@@ -642,7 +644,7 @@ def _run_benchmark(out, preset, *, tasks, methods, seeds, demos, epochs, steps, 
         config["train_threads"] = train_threads
         config["train_command"] = train_command(config, rdir / "train")
         prog.remaining_s = remaining(index, 0)
-        status = _prepare(rdir, config, overwrite)
+        status = _prepare(rdir, config, overwrite, reevaluate)
         if status == "done":
             prog.say("finished earlier (eval.json present, same configuration): skipped", spec.key)
             results.append({"key": spec.key, "dir": str(rdir), "status": "skipped"})
@@ -718,10 +720,10 @@ def _terminate_on_sigterm():
         signal.signal(signal.SIGTERM, previous)
 
 
-def _prepare(rdir: Path, config: dict, overwrite: bool) -> str:
+def _prepare(rdir: Path, config: dict, overwrite: bool, reevaluate: bool = False) -> str:
     """'done' if the run is finished with this configuration; otherwise gets the folder ready to (re)run:
     a different training configuration is an error (or, with ``overwrite``, deleted); a different evaluation
-    configuration drops the old evaluation."""
+    configuration, or ``reevaluate``, drops the old evaluation (the trained checkpoint is kept and reused)."""
     path = rdir / "config.json"
     if not path.exists():
         if rdir.exists() and any(rdir.iterdir()) and not overwrite:
@@ -740,7 +742,7 @@ def _prepare(rdir: Path, config: dict, overwrite: bool) -> str:
         shutil.rmtree(rdir)
         rdir.mkdir(parents=True)
         return "new"
-    if _diff(old, config, EVAL_KEYS):
+    if reevaluate or _diff(old, config, EVAL_KEYS):
         for name in ("eval.json", "eval_source.json"):
             (rdir / name).unlink(missing_ok=True)
         shutil.rmtree(rdir / "videos", ignore_errors=True)

@@ -3,7 +3,8 @@
 Reads ``<out>/runs/<task>/<method>/seed<k>/{config,eval,loss}.json`` (and ``<out>/transfer/...``) and writes
 ``<out>/tables/``: ``table1.md`` / ``.csv`` (per task SR / FC / Time of Vision-only, Tactile-Flat,
 Tactile-Global and SaTA, plus the average, laid out like the paper's Table I), ``table2.md`` / ``.csv`` (the
-ablation), ``transfer.md`` / ``.csv``, ``sources.json`` (every cell -> the JSON files it was computed from),
+ablation), ``transfer.md`` / ``.csv``, ``failures.md`` / ``.csv`` (how the episodes ended and the graded
+progress, per task and method), ``sources.json`` (every cell -> the JSON files it was computed from),
 ``success_rate.png`` and ``loss.png``.
 
 Aggregation over seeds (each seed one run of ``eval_episodes`` episodes): a cell is the mean over seeds of
@@ -88,7 +89,9 @@ def aggregate(runs: list[dict], metric: str, region: str = "eval") -> dict:
             lo, hi = max(0.0, lo), min(1.0, hi)
     else:
         lo, hi = (_nan(x) for x in valid[0][1].get(f"{metric}_ci", [math.nan, math.nan]))
-        kind = "wilson over episodes" if metric != "completion_time_s" else "t over successful episodes"
+        kind = {"completion_time_s": "t over successful episodes", "progress": "t over episodes"}.get(
+            metric, "wilson over episodes"
+        )
     cell.update({"mean": mean, "ci": [lo, hi], "ci_kind": kind})
     return cell
 
@@ -269,6 +272,67 @@ def transfer_table(runs: list[dict]) -> tuple[str, list[dict], dict]:
     return md, csv_rows, sources
 
 
+def _end_events(ev: dict) -> dict[str, int] | None:
+    """event -> count of one evaluation: its ``end_events``, else counted from its episode records."""
+    if "end_events" in ev:
+        return {str(k): int(v) for k, v in ev["end_events"].items()}
+    records = ev.get("episode_records") or []
+    if not records or not all("end_event" in r for r in records):
+        return None
+    counts: dict[str, int] = {}
+    for r in records:
+        counts[str(r["end_event"])] = counts.get(str(r["end_event"]), 0) + 1
+    return counts
+
+
+def failure_table(runs: list[dict]) -> tuple[str, list[dict], dict]:
+    """(markdown, csv rows, sources) of the failure modes (the paper's "Failure Mode Analysis"): per task and
+    method, how the evaluation episodes ended, in percent of the episodes pooled over seeds, and the graded
+    progress (mean over seeds, with its interval)."""
+    groups = _group(runs)
+    tasks = _ordered_tasks(t for t, _ in groups)
+    order = list(TABLE1_METHODS) + [m for m in TABLE2_METHODS if m not in TABLE1_METHODS]
+    md, csv_rows, sources = "## Failure modes and progress\n\n", [], {}
+    if not tasks:
+        md += "No runs.\n"
+    for task in tasks:
+        methods = [m for m in order if (task, m) in groups] + sorted({m for t, m in groups if t == task} - set(order))
+        counts: dict[str, dict[str, int]] = {}
+        for m in methods:
+            total: dict[str, int] = {}
+            for r in groups[(task, m)]:
+                for k, v in (_end_events(r["evals"]["eval"]) or {}).items():
+                    total[k] = total.get(k, 0) + v
+            counts[m] = total
+        events = sorted({k for c in counts.values() for k in c}, key=lambda k: (k != "success", k == "timeout", k))
+        rows = []
+        for m in methods:
+            cell = aggregate(groups[(task, m)], "progress")
+            text = format_cell(cell, "progress")
+            row = [METHOD_NAMES.get(m, m), text]
+            csv_rows.append(_csv_row("failures", task, "progress", m, cell, text))
+            srcs = sorted(f"{r['dir']}/eval.json" for r in groups[(task, m)])
+            sources[f"failures/{task}/progress/{m}"] = srcs
+            n = sum(counts[m].values())
+            for k in events:
+                share = counts[m].get(k, 0) / n if n else math.nan
+                ev_cell = {"mean": share, "ci": [math.nan, math.nan], "n_seeds": len(groups[(task, m)]),
+                           "seeds": sorted(r["seed"] for r in groups[(task, m)]), "episodes": n, "sources": srcs,
+                           "ci_kind": "pooled over episodes"}  # fmt: skip
+                ev_text = "-" if not n else f"{100 * share:.0f}"
+                row.append(ev_text)
+                csv_rows.append(_csv_row("failures", task, f"end_event={k}", m, ev_cell, ev_text))
+                sources[f"failures/{task}/end_event={k}/{m}"] = srcs
+            rows.append(row)
+        md += f"### {TASK_NAMES.get(task, task)}\n\n" + _markdown(
+            ["Method", "Progress (%)", *(f"{k} (%)" for k in events)], rows, ["---"] + ["---:"] * (1 + len(events))
+        ) + "\n"  # fmt: skip
+    md += ("Progress: the largest fraction of the task an episode got done (`info['progress']`, docs/envs.md), "
+           "mean over seeds with its interval. Event columns: how the episodes ended, in percent of all "
+           "evaluation episodes of the method (seeds pooled).\n")  # fmt: skip
+    return md, csv_rows, sources
+
+
 # ------------------------------------------------------------------------------------------------
 # plots
 
@@ -360,6 +424,7 @@ def build(out: str | Path, plots: bool = True) -> dict:
         ("table1", table1(main), main),
         ("table2", table2(main), main),
         ("transfer", transfer_table(transfer), transfer),
+        ("failures", failure_table(main), main),
     ):
         if not have and name != "table1":
             continue
