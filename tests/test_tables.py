@@ -144,7 +144,8 @@ def test_table2_ablation():
 def test_transfer_table():
     md, _, _ = tables.transfer_table(tables.load_runs(FIXTURES, "transfer"))
     body = _md_rows(md)
-    assert body[1] == ["SaTA (Ours)", "90 [60, 98]", "70 [40, 89]", "20 [6, 51]", "10 [2, 40]"]
+    # The fixture has no graded progress: "-".
+    assert body[1] == ["SaTA (Ours)", "90 [60, 98]", "70 [40, 89]", "-", "20 [6, 51]", "10 [2, 40]", "-"]
 
 
 def test_failure_table():
@@ -172,7 +173,7 @@ def test_build_writes_tables_sources_and_plots(tmp_path):
     shutil.copytree(FIXTURES, out)
     written = tables.build(out)
     for name in ("table1.md", "table1.csv", "table2.md", "table2.csv", "transfer.md", "transfer.csv", "failures.md",
-                 "sources.json", "success_rate.png", "loss.png", "transfer_success_rate.png"):  # fmt: skip
+                 "sources.json", "success_rate.png", "progress.png", "loss.png", "transfer_success_rate.png"):  # fmt: skip
         assert (out / "tables" / name).is_file(), name
         assert written[name] == str(out / "tables" / name)
     assert (out / "tables" / "success_rate.png").read_bytes()[:4] == b"\x89PNG"

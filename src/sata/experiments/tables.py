@@ -259,7 +259,7 @@ def transfer_table(runs: list[dict]) -> tuple[str, list[dict], dict]:
         for m in methods:
             row = [METHOD_NAMES.get(m, m)]
             for region in ("eval_source", "eval"):
-                for metric, _ in METRICS[:2]:
+                for metric in ("success_rate", "first_contact_success_rate", "progress"):
                     cell = aggregate(groups[(task, m)], metric, region) if (task, m) in groups else None
                     text = format_cell(cell, metric)
                     row.append(text)
@@ -267,8 +267,8 @@ def transfer_table(runs: list[dict]) -> tuple[str, list[dict], dict]:
                     csv_rows.append(_csv_row("transfer", task, name, m, cell, text))
                     sources[f"transfer/{task}/{name}/{m}"] = cell["sources"] if cell else []
             rows.append(row)
-        md += _markdown(["Method", "SR source (%)", "FC source (%)", "SR target (%)", "FC target (%)"], rows,
-                        ["---", "---:", "---:", "---:", "---:"]) + "\n"  # fmt: skip
+        md += _markdown(["Method", "SR source (%)", "FC source (%)", "Progress source (%)", "SR target (%)",
+                         "FC target (%)", "Progress target (%)"], rows, ["---"] + ["---:"] * 6) + "\n"  # fmt: skip
     return md, csv_rows, sources
 
 
@@ -337,8 +337,10 @@ def failure_table(runs: list[dict]) -> tuple[str, list[dict], dict]:
 # plots
 
 
-def plot_success(runs: list[dict], path: Path, title: str = "Success rate (95% interval)") -> Path | None:
-    """Grouped bars: success rate per method and task, with the cells' intervals as error bars."""
+def plot_success(runs: list[dict], path: Path, title: str = "Success rate (95% interval)",
+                 metric: str = "success_rate") -> Path | None:  # fmt: skip
+    """Grouped bars: success rate (or another rate, e.g. ``progress``) per method and task, with the cells'
+    intervals as error bars."""
     if not runs:
         return None
     import matplotlib
@@ -357,7 +359,7 @@ def plot_success(runs: list[dict], path: Path, title: str = "Success rate (95% i
         for i, t in enumerate(tasks):
             if (t, m) not in groups:
                 continue
-            c = aggregate(groups[(t, m)], "success_rate")
+            c = aggregate(groups[(t, m)], metric)
             if math.isnan(c["mean"]):
                 continue
             xs.append(i + (j - (len(methods) - 1) / 2) * width)
@@ -368,7 +370,7 @@ def plot_success(runs: list[dict], path: Path, title: str = "Success rate (95% i
         ax.bar(xs, ys, width, yerr=[lo, hi], capsize=2, label=METHOD_NAMES.get(m, m))
     ax.set_xticks(range(len(tasks)), [TASK_NAMES.get(t, t) for t in tasks])
     ax.set_ylim(0, 105)
-    ax.set_ylabel("success rate (%)")
+    ax.set_ylabel(f"{metric.replace('_', ' ')} (%)")
     ax.set_title(title)
     ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.0, 1.0))
     fig.tight_layout()
@@ -435,6 +437,7 @@ def build(out: str | Path, plots: bool = True) -> dict:
     if plots:
         jobs = (
             ("success_rate.png", lambda p: plot_success(main, p)),
+            ("progress.png", lambda p: plot_success(main, p, "Graded progress (95% interval)", "progress")),
             ("loss.png", lambda p: plot_loss(main, p)),
             ("transfer_success_rate.png", lambda p: plot_success(transfer, p, "Transfer: target region")),
         )
