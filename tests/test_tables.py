@@ -173,7 +173,8 @@ def test_build_writes_tables_sources_and_plots(tmp_path):
     shutil.copytree(FIXTURES, out)
     written = tables.build(out)
     for name in ("table1.md", "table1.csv", "table2.md", "table2.csv", "transfer.md", "transfer.csv", "failures.md",
-                 "sources.json", "success_rate.png", "progress.png", "loss.png", "transfer_success_rate.png"):  # fmt: skip
+                 "sources.json", "success_rate.png", "progress.png", "loss.png",
+                 "transfer_success_rate.png"):  # fmt: skip
         assert (out / "tables" / name).is_file(), name
         assert written[name] == str(out / "tables" / name)
     assert (out / "tables" / "success_rate.png").read_bytes()[:4] == b"\x89PNG"
