@@ -32,6 +32,8 @@ def test_wilson_interval_by_hand():
     lo, hi = wilson_interval(10, 10)  # centre 0.86122, half 0.13877
     assert lo == pytest.approx(0.72245, abs=1e-4) and hi == pytest.approx(1.0)
     assert all(math.isnan(x) for x in wilson_interval(0, 0))
+    # No success: the lower bound is exactly 0 (0 of 50 once gave 6.9e-18 and broke the error bars).
+    assert wilson_interval(0, 50)[0] == 0.0 and wilson_interval(50, 50)[1] == 1.0
 
 
 def test_mean_interval_by_hand():

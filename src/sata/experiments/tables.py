@@ -161,9 +161,10 @@ def _notes(runs: list[dict]) -> str:
         combos.setdefault(k, []).append(r["dir"])
     lines = []
     for (name, scaled, demos, epochs, steps, batch, lr, episodes, ev, size), dirs in sorted(combos.items(), key=str):
-        text = f"Preset `{name}`" + (f" (scaled down from the paper's recipe: {scaled})" if scaled else "")
-        text += (f"; {len(dirs)} runs with {demos} demonstrations per task, {steps} steps ({epochs:g} epochs) at "
-                 f"batch {batch}, Adam lr {lr:g}, policy size `{size}`, {episodes} evaluation episodes per run"
+        text = f"Preset `{name}`" + (f" (its defaults scale the paper's recipe down: {scaled})" if scaled else "")
+        text += (f"; these {len(dirs)} runs used {demos} demonstrations per task, {steps} steps "
+                 f"({epochs:.3g} epochs) at batch {batch}, Adam lr {lr:g}, policy size `{size}`, {episodes} "
+                 "evaluation episodes per run"
                  if steps is not None and epochs is not None else f"; {len(dirs)} runs")  # fmt: skip
         if ev != "{}":
             text += f", evaluation env overrides `{ev}`"
@@ -365,8 +366,8 @@ def plot_success(runs: list[dict], path: Path, title: str = "Success rate (95% i
             xs.append(i + (j - (len(methods) - 1) / 2) * width)
             ys.append(100 * c["mean"])
             a, b = c["ci"]
-            lo.append(0 if math.isnan(a) else 100 * (c["mean"] - a))
-            hi.append(0 if math.isnan(b) else 100 * (b - c["mean"]))
+            lo.append(0 if math.isnan(a) else max(0.0, 100 * (c["mean"] - a)))  # intervals from older runs may
+            hi.append(0 if math.isnan(b) else max(0.0, 100 * (b - c["mean"])))  # miss the mean by a rounding error
         ax.bar(xs, ys, width, yerr=[lo, hi], capsize=2, label=METHOD_NAMES.get(m, m))
     ax.set_xticks(range(len(tasks)), [TASK_NAMES.get(t, t) for t in tasks])
     ax.set_ylim(0, 105)
