@@ -1,10 +1,11 @@
 """Confidence intervals for the episode metrics: Wilson's score interval for rates (SR, FC), a t interval
-for mean completion time."""
+for mean completion time and graded progress; end-event counts."""
 
 from __future__ import annotations
 
 import math
 import statistics
+from collections import Counter
 
 from scipy import stats
 
@@ -35,6 +36,13 @@ def mean_interval(values: list[float], confidence: float = 0.95) -> tuple[float,
     return (mean, mean - half, mean + half)
 
 
+def end_event_counts(episodes: list[dict]) -> dict[str, int] | None:
+    """event -> number of episodes that ended with it, sorted by name; None without records or end events."""
+    if not episodes or not all("end_event" in e for e in episodes):
+        return None
+    return dict(sorted(Counter(str(e["end_event"]) for e in episodes).items()))
+
+
 def summarize(episodes: list[dict], confidence: float = 0.95) -> dict:
     """SR, FC (rates with Wilson intervals), completion time over successes and graded progress over all
     episodes (means with t intervals), and how the episodes ended (``end_events``: event -> count). Progress
@@ -50,11 +58,8 @@ def summarize(episodes: list[dict], confidence: float = 0.95) -> dict:
         if len(episodes) >= 2:
             p_lo, p_hi = max(0.0, p_lo), min(1.0, p_hi)
         extra.update({"progress": p_mean, "progress_ci": [p_lo, p_hi]})
-    if episodes and all("end_event" in e for e in episodes):
-        events: dict[str, int] = {}
-        for e in episodes:
-            events[str(e["end_event"])] = events.get(str(e["end_event"]), 0) + 1
-        extra["end_events"] = dict(sorted(events.items()))
+    if (events := end_event_counts(episodes)) is not None:
+        extra["end_events"] = events
     return {
         "episodes": n,
         "success_rate": sr / n if n else math.nan,

@@ -23,7 +23,7 @@ import json
 import math
 from pathlib import Path
 
-from sata.eval.stats import mean_interval
+from sata.eval.stats import end_event_counts, mean_interval
 from sata.utils.io import atomic_write_text
 
 METHOD_NAMES = {
@@ -38,6 +38,7 @@ METHOD_NAMES = {
 TABLE1_METHODS = ("vision_only", "tactile_flat", "tactile_global", "sata")
 TABLE2_METHODS = ("sata", "sata_concat", "sata_raw_pose", "sata_world")
 TABLE2_NAMES = {"sata": "SaTA (Full)"}
+METHOD_ORDER = TABLE1_METHODS + tuple(m for m in TABLE2_METHODS if m not in TABLE1_METHODS)  # plots, failures
 TRANSFER_METHODS = ("sata", "sata_world", "tactile_global")
 TASK_NAMES = {"card_slide": "Card Sliding", "usb_insert": "USB Insertion", "bulb_install": "Bulb Installation"}
 TASK_ORDER = ("card_slide", "usb_insert", "bulb_install")  # the paper's row order; other tasks follow
@@ -277,13 +278,7 @@ def _end_events(ev: dict) -> dict[str, int] | None:
     """event -> count of one evaluation: its ``end_events``, else counted from its episode records."""
     if "end_events" in ev:
         return {str(k): int(v) for k, v in ev["end_events"].items()}
-    records = ev.get("episode_records") or []
-    if not records or not all("end_event" in r for r in records):
-        return None
-    counts: dict[str, int] = {}
-    for r in records:
-        counts[str(r["end_event"])] = counts.get(str(r["end_event"]), 0) + 1
-    return counts
+    return end_event_counts(ev.get("episode_records") or [])
 
 
 def failure_table(runs: list[dict]) -> tuple[str, list[dict], dict]:
@@ -292,12 +287,13 @@ def failure_table(runs: list[dict]) -> tuple[str, list[dict], dict]:
     progress (mean over seeds, with its interval)."""
     groups = _group(runs)
     tasks = _ordered_tasks(t for t, _ in groups)
-    order = list(TABLE1_METHODS) + [m for m in TABLE2_METHODS if m not in TABLE1_METHODS]
     md, csv_rows, sources = "## Failure modes and progress\n\n", [], {}
     if not tasks:
         md += "No runs.\n"
     for task in tasks:
-        methods = [m for m in order if (task, m) in groups] + sorted({m for t, m in groups if t == task} - set(order))
+        methods = [m for m in METHOD_ORDER if (task, m) in groups] + sorted(
+            {m for t, m in groups if t == task} - set(METHOD_ORDER)
+        )
         counts: dict[str, dict[str, int]] = {}
         for m in methods:
             total: dict[str, int] = {}
@@ -351,8 +347,9 @@ def plot_success(runs: list[dict], path: Path, title: str = "Success rate (95% i
 
     groups = _group(runs)
     tasks = _ordered_tasks(t for t, _ in groups)
-    order = list(TABLE1_METHODS) + [m for m in TABLE2_METHODS if m not in TABLE1_METHODS]
-    methods = [m for m in order if any(k[1] == m for k in groups)] + sorted({m for _, m in groups} - set(order))
+    methods = [m for m in METHOD_ORDER if any(k[1] == m for k in groups)] + sorted(
+        {m for _, m in groups} - set(METHOD_ORDER)
+    )
     fig, ax = plt.subplots(figsize=(1.6 + 1.4 * len(tasks) * max(1, len(methods)) / 3, 3.2))
     width = 0.8 / max(1, len(methods))
     for j, m in enumerate(methods):
