@@ -270,15 +270,27 @@ def _eval_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--video", metavar="DIR", help="write mp4s (cameras + tactile) of the first episodes here")
     p.add_argument("--videos", type=int, default=3, help="how many episodes --video records")
     p.add_argument("--device", default="cpu")
+    p.add_argument("--n-action-steps", type=int, help="actions of each chunk run open loop (default: the checkpoint's)")
+    p.add_argument(
+        "--temporal-ensemble",
+        type=float,
+        metavar="M",
+        help="query every step and average overlapping chunks with weights exp(-M i) (ACT: 0.01)",
+    )
 
 
 def _run_eval(args: argparse.Namespace) -> int:
     if _report_unknown_task(args.task):
         return 2
-    from sata.eval.rollout import evaluate, format_summary
+    from sata.eval.rollout import evaluate, format_summary, inference_settings
 
+    try:
+        inference = inference_settings(args.n_action_steps, args.temporal_ensemble)
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     result = evaluate(args.policy, args.task, args.episodes, workers=args.workers, seed_start=args.seed_start,
-                      video_dir=args.video, n_videos=args.videos, device=args.device)  # fmt: skip
+                      video_dir=args.video, n_videos=args.videos, device=args.device, inference=inference)  # fmt: skip
     print(format_summary(result))
     if args.json:
         from sata.utils.io import atomic_write_json
@@ -317,6 +329,17 @@ def _collect_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--episodes", type=int, required=True, help="number of successful episodes to record")
     p.add_argument("--out", required=True, help="dataset folder (LeRobot v3); rerun the same command to resume")
     p.add_argument("--blind", action="store_true", help="the blind expert (assumes the nominal in-hand pose)")
+    p.add_argument(
+        "--expert",
+        choices=("privileged", "blind", "observed"),
+        help="which scripted expert records (default: privileged; observed: acts only on what the "
+        "policy observes, where the task has one)",
+    )
+    p.add_argument(
+        "--privileged-state",
+        action="store_true",
+        help="also record observation.environment_state (the task's privileged state; rung 0)",
+    )
     p.add_argument("--seed-start", type=int, default=0, help="first collection seed (default: 0)")
     p.add_argument("--camera-video", action="store_true", help="store camera images as mp4 (tactile stays PNG)")
     p.add_argument("--repo-id", help="LeRobot repo id (default: local/sata_<task>)")
@@ -333,8 +356,10 @@ def _run_collect(args: argparse.Namespace) -> int:
     try:
         root = collect(args.task, args.episodes, args.out, blind=args.blind, repo_id=args.repo_id,
                        seed_start=args.seed_start, camera_video=args.camera_video, progress=not args.no_progress,
-                       commit_every=args.commit_every)  # fmt: skip
-    except (CollectionMismatchError, SeedRangeError) as e:
+                       commit_every=args.commit_every,
+                       env_overrides={"privileged_state": True} if args.privileged_state else None,
+                       expert=args.expert)  # fmt: skip
+    except (CollectionMismatchError, SeedRangeError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     meta = load_collection_metadata(root)

@@ -89,6 +89,16 @@ def rollout(
             return dict(info), steps, obs
 
 
+def _expert_kind(u, blind: bool, expert: str | None) -> str:
+    """The expert kind to record with; an unknown kind lists the task's experts."""
+    if hasattr(u, "expert_kind"):
+        return u.expert_kind(blind, expert)
+    kind = expert or ("blind" if blind else "privileged")
+    if kind not in ("privileged", "blind"):
+        raise ValueError(f"this environment has no {kind!r} expert; its experts: privileged, blind")
+    return kind
+
+
 def features_from_env(env, camera_video: bool = False) -> dict[str, dict]:
     """LeRobot features of ``env``'s observation and action spaces: ``observation.state`` and ``action`` as
     float32 with the joint names, cameras as ``image`` (``video`` with ``camera_video``), tactile images always
@@ -282,6 +292,7 @@ def collect(
     progress: bool = True,
     commit_every: int = 1,
     env_overrides: dict | None = None,
+    expert: str | None = None,
 ) -> Path:
     """Records ``episodes`` successful expert episodes of ``task`` into a LeRobot v3 dataset at ``out_dir``.
 
@@ -290,8 +301,10 @@ def collect(
     next unused seed and stops at exactly ``episodes`` recorded episodes. ``commit_every`` episodes make one
     LeRobot writer session (fewer, larger files; a hard kill loses at most that many). ``env_overrides``
     replace fields of the task's config (``sata.envs.make(task, **env_overrides)``, e.g. the arm's
-    ``base_pos_m``); they are part of the recorded env metadata, so a folder recorded with other overrides is
-    refused. Returns ``out_dir``."""
+    ``base_pos_m``, or ``privileged_state``); they are part of the recorded env metadata, so a folder recorded
+    with other overrides is refused. ``expert`` names the task's expert kind (``privileged``, the default;
+    ``blind``; ``observed``: acting only on what the policy observes); it is recorded in ``meta/sata.json``.
+    Returns ``out_dir``."""
     import sata
 
     if episodes < 0 or commit_every < 1:
@@ -309,12 +322,17 @@ def collect(
         env = (env_factory or default_env_factory)(task)
     try:
         u = env.unwrapped
+        kind = _expert_kind(u, blind, expert)
         features = features_from_env(env, camera_video)
+        # Datasets of the privileged and blind experts keep the record of earlier versions (they resume).
+        expert_record = {"kind": "scripted", "blind": kind == "blind"}
+        if kind not in ("privileged", "blind"):
+            expert_record["expert"] = kind
         want = {
             "task": task,
             "task_description": str(u.task_description),
             "fps": int(u.fps),
-            "expert": {"kind": "scripted", "blind": bool(blind)},
+            "expert": expert_record,
             "seed_start": int(seed_start),
             "features": _jsonable(features),
             "env": _jsonable(u.dataset_metadata()),
@@ -353,17 +371,18 @@ def collect(
         if len(state["episodes"]) > episodes:
             raise ValueError(f"{root} already holds {len(state['episodes'])} episodes, more than {episodes} asked for")
         state["target_episodes"] = int(episodes)
-        _record(env, state, root, episodes, features, blind, progress, commit_every)
+        _record(env, state, root, episodes, features, kind, progress, commit_every)
     finally:
         env.close()
     return root
 
 
-def _record(env, state, root, episodes, features, blind, progress, commit_every) -> None:
+def _record(env, state, root, episodes, features, kind, progress, commit_every) -> None:
     from lerobot.datasets import LeRobotDataset
     from tqdm import tqdm
 
-    expert = env.unwrapped.make_expert(blind=blind)
+    u = env.unwrapped
+    expert = u.make_expert(kind=kind) if kind not in ("privileged", "blind") else u.make_expert(blind=kind == "blind")
     bar = tqdm(total=episodes, initial=len(state["episodes"]), desc=state["task"], unit="ep", disable=not progress)
 
     def postfix():

@@ -42,6 +42,10 @@ class TaskConfig:
     # First-contact success: after the first contact, the task's progress (m) may not fall back by more
     # than this (backing off to re-approach). Contact itself may flicker while an object slides along a wall.
     backoff_m: float = 0.002
+    # Add ``observation.environment_state`` to the observations: the task's privileged low-dimensional state
+    # (``SataEnv.privileged_state``). Off by default, so datasets carry no information a deployed policy could
+    # not have; on for the learnability ladder's rung 0 (the pipeline's ceiling, docs/experiments.md).
+    privileged_state: bool = False
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -66,6 +70,15 @@ def _quat(R: np.ndarray) -> np.ndarray:
     return q
 
 
+def pose9(T: np.ndarray) -> np.ndarray:
+    """(4, 4) pose -> (9,) position (m) then the first two columns of its rotation (the continuous 6D rotation,
+    column x then column y)."""
+    return np.concatenate([T[:3, 3], T[:3, 0], T[:3, 1]])
+
+
+ENV_STATE_KEY = "observation.environment_state"
+
+
 def body_pose(data: mujoco.MjData, body: str) -> np.ndarray:
     """(4, 4) pose of a body in the world frame."""
     b = data.body(body)
@@ -83,6 +96,7 @@ class SataEnv(gym.Env):
     task_description = ""
     config_class = TaskConfig
     grasped_body: str | None = None  # the body a grasp task holds between thumb and index from reset on
+    privileged_dim = 0  # length of privileged_state()
     drop_m = 0.01  # a held body that moves this far in the hand (or touches the floor) has been dropped
 
     def __init__(self, config: TaskConfig | None = None, render_mode: str | None = "rgb_array", **overrides):
@@ -117,6 +131,8 @@ class SataEnv(gym.Env):
             spaces[f"observation.images.{cam}"] = gym.spaces.Box(0, 255, (H, W, 3), dtype=np.uint8)
         for f in FINGERS:
             spaces[f"observation.images.tactile_{f}"] = gym.spaces.Box(0, 255, (R, C, 3), dtype=np.uint8)
+        if config.privileged_state:
+            spaces[ENV_STATE_KEY] = gym.spaces.Box(-np.inf, np.inf, (self.privileged_dim,), dtype=np.float32)
         self.observation_space = gym.spaces.Dict(spaces)
         self.T_world_base = np.eye(4)
         self._step = 0
@@ -135,12 +151,35 @@ class SataEnv(gym.Env):
     def evaluate(self) -> TaskEvents:
         raise NotImplementedError
 
-    def make_expert(self, blind: bool = False):
+    expert_kinds: tuple[str, ...] = ("privileged", "blind")
+    """The experts a task has: ``privileged`` (re-reads the true state every step), ``blind`` (the same with the
+    hidden state at its nominal value) and, where built, ``observed`` (acts only on what the policy observes)."""
+
+    def make_expert(self, blind: bool = False, kind: str | None = None):
         raise NotImplementedError
+
+    def expert_kind(self, blind: bool = False, kind: str | None = None) -> str:
+        """The expert kind asked for (``kind``, else ``blind`` or ``privileged``), checked against the task's."""
+        kind = kind or ("blind" if blind else "privileged")
+        if kind not in self.expert_kinds:
+            raise ValueError(f"task {self.name!r} has no {kind!r} expert; its experts: {', '.join(self.expert_kinds)}")
+        if blind and kind != "blind":
+            raise ValueError(f"blind=True contradicts kind={kind!r}")
+        return kind
 
     def task_state(self) -> dict[str, Any]:
         """Privileged, JSON-serialisable facts of the episode (the sampled randomisation)."""
         return {}
+
+    def privileged_state(self) -> np.ndarray:
+        """(privileged_dim,) float32: what the privileged expert knows and the observations do not carry
+        directly, as poses in the arm's base frame (``pose9``: m, then the 6D rotation) and task scalars. Each
+        task's docstring lists its entries. ``observation.environment_state`` when ``privileged_state`` is on."""
+        raise NotImplementedError
+
+    def in_base(self, T_world: np.ndarray) -> np.ndarray:
+        """(9,) ``pose9`` of a world pose in the arm's base frame (the frame the joint angles act in)."""
+        return pose9(np.linalg.solve(self.T_world_base, T_world))
 
     # ---- gymnasium -----------------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
@@ -213,6 +252,8 @@ class SataEnv(gym.Env):
 
     def _observation(self) -> dict[str, np.ndarray]:
         obs = self.robot.observation(self.config.cameras)
+        if self.config.privileged_state:
+            obs[ENV_STATE_KEY] = np.asarray(self.privileged_state(), dtype=np.float32)
         return {k: obs[k] for k in self.observation_space}
 
     def render(self):

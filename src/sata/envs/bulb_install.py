@@ -47,7 +47,7 @@ import mujoco
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from sata.envs.base import SataEnv, TaskConfig, TaskEvents
+from sata.envs.base import SataEnv, TaskConfig, TaskEvents, pose9
 from sata.envs.experts import PoseServoExpert
 from sata.envs.grasp import grasp_in_pinch, object_in_palm
 from sata.robot import ARM_JOINTS
@@ -259,8 +259,17 @@ class BulbInstallEnv(SataEnv):
         return {"grasp_offset": self.grasp_offset.tolist(), "T_world_socket": self.T_world_socket.tolist(),
                 "T_world_base": self.T_world_base.tolist(), "turn_rad": self.turn_rad}  # fmt: skip
 
-    def make_expert(self, blind: bool = False) -> PoseServoExpert:
-        return BulbExpert(self, blind=blind)
+    privileged_dim = 19
+
+    def privileged_state(self) -> np.ndarray:
+        """The socket's pose in the arm's base frame and the bulb's pose in the palm (the in-hand pose), each
+        ``pose9``, and the thread's turn so far (rad)."""
+        return np.r_[self.in_base(self.T_world_socket), pose9(object_in_palm(self, "bulb")), self.turn_rad].astype(
+            np.float32
+        )
+
+    def make_expert(self, blind: bool = False, kind: str | None = None) -> PoseServoExpert:
+        return BulbExpert(self, blind=self.expert_kind(blind, kind) == "blind")
 
 
 class BulbExpert(PoseServoExpert):

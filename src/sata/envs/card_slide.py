@@ -51,7 +51,7 @@ from scipy.spatial.transform import Rotation
 from sata.envs.base import SataEnv, TaskConfig, TaskEvents
 from sata.envs.experts import PoseServoExpert
 from sata.envs.grasp import hand_q
-from sata.robot import ARM_JOINTS
+from sata.robot import ARM_JOINTS, ROBOT_JOINTS
 from sata.sim.robot import PAD_CONTACT
 
 CARD_HALF_M = (0.044, 0.0315, 0.0003)
@@ -62,6 +62,7 @@ PIVOT_M = (-CARD_HALF_M[0], CARD_HALF_M[1])  # the card's pivot corner in the de
 PRESS_IN_CARD_M = (0.074, -0.0315)  # the nominal press point in the card frame (from the pivot)
 CARD_RADIUS_M = 2 * math.hypot(CARD_HALF_M[0], CARD_HALF_M[1])  # pivot to the far corner
 TABLE_TOP_M = 0.15
+TARGET_MARKER_RADIUS_M = 0.008
 DECK_NOMINAL_XY_M = (0.2, 0.0)  # the deck's nominal centre in the arm base's nominal frame (world)
 # The pad's orientation in the card frame: z against the card's normal, x turned -30 deg about it, which puts
 # the palm between the pad and the arm's base (arm yaw near 0 at a deck yaw of 0).
@@ -116,6 +117,11 @@ class CardSlideEnv(SataEnv):
         s = deck.add_geom(name="deck_support", type=mujoco.mjtGeom.mjGEOM_BOX, pos=[0, 0, -2 * DECK_PLATE_M - 0.04],
                           size=support_half, rgba=[0.3, 0.3, 0.35, 1])  # fmt: skip
         s.contype = s.conaffinity = 0
+        # The target: a green disc where the card's far corner should come to rest, drawn beside the deck (visual
+        # only; placed per episode in reset_task). Without it the target angle would be hidden from the policy.
+        m = deck.add_geom(name="target_marker", type=mujoco.mjtGeom.mjGEOM_CYLINDER, pos=[0, 0, 0],
+                          size=[TARGET_MARKER_RADIUS_M, 0.0005, 0], rgba=[0.1, 0.8, 0.2, 1])  # fmt: skip
+        m.contype = m.conaffinity = 0
         card = deck.add_body(name="card", pos=[*PIVOT_M, CARD_GAP_M + 2 * CARD_HALF_M[2]])
         card.add_joint(name="card_hinge", type=mujoco.mjtJoint.mjJNT_HINGE, axis=[0, 0, -1], range=[-0.3, 1.4],
                        frictionloss=c.card_friction_nm, damping=c.card_damping, armature=1e-5)  # fmt: skip
@@ -140,6 +146,7 @@ class CardSlideEnv(SataEnv):
         self._deck_mocap = m.body("deck").mocapid[0]
         self._hinge_q = m.jnt_qposadr[m.joint("card_hinge").id]
         self._hinge_v = m.jnt_dofadr[m.joint("card_hinge").id]
+        self._marker = m.geom("target_marker").id
         self.q_hand_closed = hand_q(CARD_POSE)
         # The pad in the palm with the thumb's servos at their targets (undeflected): the tool frame's belief.
         self.robot.reset(self.q_hand_closed)
@@ -187,6 +194,10 @@ class CardSlideEnv(SataEnv):
         self.data.mocap_quat[self._deck_mocap] = q
         self.data.qpos[self._hinge_q] = 0.0
         self.data.qvel[self._hinge_v] = 0.0
+        # The target marker at the far corner of the card fanned to the target, just under the card's bottom.
+        corner = self.card_frame(np.eye(4), self.fan_target_rad) @ np.array([2 * CARD_HALF_M[0], -2 * CARD_HALF_M[1],
+                                                                          -2 * CARD_HALF_M[2], 1.0])  # fmt: skip
+        self.model.geom_pos[self._marker] = corner[:3] - np.array([0, 0, 0.001])
         # The robot starts with the pad 60 mm above the nominal deck's press point, the hand in CARD_POSE.
         T_pad = self.pad_on_card(self.nominal_deck(), 0.0, 0.06)
         q_arm = self.arm_q_for_palm(T_pad @ np.linalg.inv(self.T_palm_pad_nominal))
@@ -251,8 +262,20 @@ class CardSlideEnv(SataEnv):
         return {**self.deck_params, "T_world_deck": self.T_world_deck.tolist(),
                 "T_world_base": self.T_world_base.tolist()}  # fmt: skip
 
-    def make_expert(self, blind: bool = False) -> PoseServoExpert:
-        return CardExpert(self, blind=blind)
+    privileged_dim = 11
+
+    def privileged_state(self) -> np.ndarray:
+        """The deck's pose in the arm's base frame (``pose9``: its true height and tilt included), the target
+        fan angle (rad) and the card's fan angle now (rad)."""
+        return np.r_[self.in_base(self.T_world_deck), self.fan_target_rad, self.fan_angle()].astype(np.float32)
+
+    expert_kinds = ("privileged", "blind", "observed")
+
+    def make_expert(self, blind: bool = False, kind: str | None = None) -> PoseServoExpert:
+        kind = self.expert_kind(blind, kind)
+        if kind == "observed":
+            return ObservedCardExpert(self)
+        return CardExpert(self, blind=kind == "blind")
 
 
 class CardExpert(PoseServoExpert):
@@ -309,6 +332,86 @@ class CardExpert(PoseServoExpert):
         elif self.phase == "drag":
             angle = env.fan_angle()
             # The command leads the card (the pad's tangential compliance lags it), never by more than lead_rad.
+            self.angle_cmd = min(self.angle_cmd + self.fan_rad_s * dt, angle + self.lead_rad, target + self.lead_rad)
+            if angle >= target - self.release_rad:
+                self.phase = "lift"
+        elif self.phase == "lift":
+            self.height_m = min(self.hover_m, self.height_m + self.descend_m_s * dt)
+        return env.pad_on_card(self.deck_belief(), self.angle_cmd, self.height_m)
+
+
+def pad_depth_mm(obs: dict, finger: str = "thumb") -> np.ndarray:
+    """(rows, cols) depth (mm) of a tactile image of the observation (channel 0: code / 255 x 1 mm)."""
+    return obs[f"observation.images.tactile_{finger}"][..., 0].astype(np.float64) / 255.0
+
+
+class ObservedCardExpert(CardExpert):
+    """The card expert restricted to what the policy observes: its actions are a function of the observations
+    (and of its own past commands), so a policy can imitate them.
+
+    It believes the deck at its nominal height with no tilt (its position and yaw as the cameras give them, as
+    the blind expert does), reads the fan angle (the card is in the wrist camera's view) and the target (the green
+    marker beside the deck), and finds the card's true surface by touch: it hovers ``hover_m`` above the believed
+    surface (more than the largest height error), descends until the thumb's pad reports contact (the largest
+    depth of its tactile image above ``contact_mm``), then servoes its press height so that the normal force it
+    feels stays at ``force_target_n`` (about what the privileged expert's 3 mm press gives). The force is read
+    from proprioception: the thumb's CMC flexion deflects from its servo target under load
+    (``observation.state``), ``force_per_rad`` N per rad (fitted on privileged episodes: 1 N at 0.025 rad;
+    the tactile depth saturates near 0.9 mm and cannot tell 1 N from 2 N). The tilt is never estimated; the
+    force servo follows the tilted surface along the arc."""
+
+    hover_m = 0.025
+    contact_mm = 0.15
+    force_target_n = 0.9
+    force_per_rad = 40.0
+    force_gain_m_s = 0.01  # press-height rate per newton of force error (m/s per N)
+    max_rate_m_s = 0.01
+    settle_tol_n = 0.25
+
+    def __init__(self, env, seed: int | None = None):
+        super().__init__(env, blind=True, seed=seed)
+        self._flex = ROBOT_JOINTS.index("thumb_cmc_flex")
+
+    def reset(self) -> None:
+        super().reset()
+        self.touching = False
+        self.force_n = 0.0
+
+    def act(self, obs=None) -> np.ndarray:
+        if obs is not None:
+            self.touching = float(pad_depth_mm(obs).max()) > self.contact_mm
+            deflection = float(obs["observation.state"][self._flex]) - float(self.env.q_hand_closed[self._flex])
+            self.force_n = max(0.0, -self.force_per_rad * deflection) if self.touching else 0.0
+        return super().act(obs)
+
+    def _servo_force(self, dt: float) -> None:
+        err = self.force_target_n - self.force_n  # > 0: too light
+        rate = self.force_gain_m_s * err if self.touching else self.max_rate_m_s
+        self.height_m -= float(np.clip(rate, -self.max_rate_m_s, self.max_rate_m_s)) * dt
+
+    def target_tool(self) -> np.ndarray:
+        env = self.env
+        dt = env.dt_s
+        target = env.fan_target_rad
+        if self.phase == "approach":
+            T = env.pad_on_card(self.deck_belief(), self.angle_cmd, self.height_m)
+            if not self.reached(T, tol_m=0.001, tol_rad=0.03):
+                return T
+            self.phase = "descend"
+        if self.phase == "descend":
+            if self.touching:
+                self.phase, self.count = "press", 0
+            else:
+                self.height_m -= self.descend_m_s * dt
+        if self.phase == "press":
+            self._servo_force(dt)
+            close = abs(self.force_n - self.force_target_n) < self.settle_tol_n
+            self.count = self.count + 1 if close else 0
+            if self.count >= self.settle_steps:
+                self.phase = "drag"
+        elif self.phase == "drag":
+            self._servo_force(dt)
+            angle = env.fan_angle()
             self.angle_cmd = min(self.angle_cmd + self.fan_rad_s * dt, angle + self.lead_rad, target + self.lead_rad)
             if angle >= target - self.release_rad:
                 self.phase = "lift"

@@ -23,7 +23,7 @@ import mujoco
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from sata.envs.base import SataEnv, TaskConfig, TaskEvents
+from sata.envs.base import SataEnv, TaskConfig, TaskEvents, pose9
 from sata.envs.experts import PoseServoExpert
 from sata.envs.grasp import grasp_in_pinch, object_in_palm
 from sata.sim.robot import PAD_CONTACT
@@ -135,8 +135,15 @@ class UsbInsertEnv(SataEnv):
         return {"grasp_offset": self.grasp_offset.tolist(), "T_world_port": self.T_world_port.tolist(),
                 "T_world_base": self.T_world_base.tolist()}  # fmt: skip
 
-    def make_expert(self, blind: bool = False) -> PoseServoExpert:
-        return UsbExpert(self, blind=blind)
+    privileged_dim = 18
+
+    def privileged_state(self) -> np.ndarray:
+        """The port's pose in the arm's base frame and the plug's pose in the palm (the in-hand pose), each
+        ``pose9``."""
+        return np.r_[self.in_base(self.T_world_port), pose9(object_in_palm(self, "plug"))].astype(np.float32)
+
+    def make_expert(self, blind: bool = False, kind: str | None = None) -> PoseServoExpert:
+        return UsbExpert(self, blind=self.expert_kind(blind, kind) == "blind")
 
 
 class UsbExpert(PoseServoExpert):

@@ -14,8 +14,8 @@ from collections.abc import Iterable
 from sata.eval.stats import summarize
 
 
-def _run(args: tuple[str, list[int], bool, dict]) -> list[dict]:
-    task, seeds, blind, overrides = args
+def _run(args: tuple[str, list[int], str, dict]) -> list[dict]:
+    task, seeds, kind, overrides = args
     import sata  # noqa: F401  (sets MUJOCO_GL before mujoco is imported)
     from sata.envs import make
 
@@ -23,7 +23,7 @@ def _run(args: tuple[str, list[int], bool, dict]) -> list[dict]:
     out = []
     for seed in seeds:
         obs, info = env.reset(seed=seed)
-        expert = env.make_expert(blind=blind)
+        expert = env.make_expert(kind=kind)
         expert.reset()
         done = False
         while not done:
@@ -35,12 +35,15 @@ def _run(args: tuple[str, list[int], bool, dict]) -> list[dict]:
     return out
 
 
-def run_expert(task: str, seeds: Iterable[int], blind: bool = False, workers: int = 1, **overrides) -> list[dict]:
-    """Per-episode records (seed, is_success, first_contact_success, completion_time_s, end_event, time_s)."""
+def run_expert(task: str, seeds: Iterable[int], blind: bool = False, workers: int = 1, kind: str | None = None,
+               **overrides) -> list[dict]:  # fmt: skip
+    """Per-episode records (seed, is_success, first_contact_success, completion_time_s, end_event, time_s) of
+    the task's ``kind`` of expert (default: ``blind`` if ``blind`` else ``privileged``)."""
+    kind = kind or ("blind" if blind else "privileged")
     seeds = list(seeds)
     workers = max(1, min(workers, len(seeds)))
     chunks = [seeds[i::workers] for i in range(workers)]
-    jobs = [(task, c, blind, overrides) for c in chunks]
+    jobs = [(task, c, kind, overrides) for c in chunks]
     if workers == 1:
         results = [_run(jobs[0])]
     else:
@@ -52,11 +55,20 @@ def run_expert(task: str, seeds: Iterable[int], blind: bool = False, workers: in
 def experts_report(task: str, episodes: int, workers: int = 1, seed_start: int = 0) -> dict:
     """Both experts over ``episodes`` collection seeds: rates, intervals and the per-episode records."""
     from sata.data.seeds import collection_seeds
+    from sata.envs import task_class
 
     seeds = collection_seeds(episodes, start=seed_start)
     expert = run_expert(task, seeds, blind=False, workers=workers)
     blind = run_expert(task, seeds, blind=True, workers=workers)
     se, sb = summarize(expert), summarize(blind)
+    # Experts that act only on what the policy observes (the imitable ones), where the task has them.
+    extra = {}
+    for kind in task_class(task).expert_kinds:
+        if kind not in ("privileged", "blind"):
+            eps = run_expert(task, seeds, workers=workers, kind=kind)
+            extra[kind] = summarize(eps)
+            extra[f"{kind}_episodes"] = eps
+            extra[f"{kind}_success_rate"] = extra[kind]["success_rate"]
     return {
         "task": task,
         "episodes": episodes,
@@ -71,6 +83,7 @@ def experts_report(task: str, episodes: int, workers: int = 1, seed_start: int =
         "blind": sb,
         "expert_episodes": expert,
         "blind_episodes": blind,
+        **extra,
     }
 
 
@@ -82,4 +95,6 @@ def format_report(r: dict) -> str:
         fc = s["first_contact_success_rate"]
         return f"{name:<8} SR {s['success_rate']:.2f} [{lo:.2f}, {hi:.2f}]  FC {fc:.2f}  time {time_s}"
 
-    return "\n".join([f"{r['task']}: {r['episodes']} episodes", row("expert", r["expert"]), row("blind", r["blind"])])
+    rows = [f"{r['task']}: {r['episodes']} episodes", row("expert", r["expert"]), row("blind", r["blind"])]
+    rows += [row(k, r[k]) for k in ("observed",) if k in r]
+    return "\n".join(rows)

@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from sata.envs.base import ENV_STATE_KEY
 from sata.eval.stats import summarize
 
 
@@ -36,8 +37,29 @@ def resolve_checkpoint(path: str | Path) -> Path:
                             + ", ".join(str(c) for c in candidates))  # fmt: skip
 
 
-def load_policy(path: str | Path, device: str = "cpu"):
-    """(policy, preprocessor, postprocessor) of a LeRobot checkpoint; weights load from safetensors."""
+INFERENCE_KEYS = ("n_action_steps", "temporal_ensemble_coeff")
+"""Inference settings ``sata eval`` may override on a checkpoint (the weights are unchanged)."""
+
+
+def inference_settings(n_action_steps: int | None = None, temporal_ensemble_coeff: float | None = None) -> dict:
+    """Validated overrides of a checkpoint's inference: ``n_action_steps`` actions of each predicted chunk run
+    open loop before the next query; ``temporal_ensemble_coeff`` (ACT's m) queries every step and averages the
+    overlapping chunks with weights exp(-m i) (it implies ``n_action_steps`` = 1)."""
+    out: dict = {}
+    if temporal_ensemble_coeff is not None:
+        if n_action_steps not in (None, 1):
+            raise ValueError(f"temporal ensembling queries every step: n_action_steps must be 1, got {n_action_steps}")
+        out = {"n_action_steps": 1, "temporal_ensemble_coeff": float(temporal_ensemble_coeff)}
+    elif n_action_steps is not None:
+        if n_action_steps < 1:
+            raise ValueError(f"n_action_steps must be >= 1, got {n_action_steps}")
+        out = {"n_action_steps": int(n_action_steps), "temporal_ensemble_coeff": None}
+    return out
+
+
+def load_policy(path: str | Path, device: str = "cpu", inference: dict | None = None):
+    """(policy, preprocessor, postprocessor) of a LeRobot checkpoint; weights load from safetensors.
+    ``inference`` (``inference_settings``) overrides how many actions of a chunk run before the next query."""
     from lerobot.configs.policies import PreTrainedConfig
     from lerobot.policies.factory import get_policy_class, make_pre_post_processors
 
@@ -46,6 +68,12 @@ def load_policy(path: str | Path, device: str = "cpu"):
     path = resolve_checkpoint(path)
     config = PreTrainedConfig.from_pretrained(path)
     config.device = device
+    for key, value in (inference or {}).items():
+        if not hasattr(config, key):
+            raise ValueError(f"{type(config).__name__} has no inference setting {key!r}")
+        if key == "n_action_steps" and value > getattr(config, "chunk_size", value):
+            raise ValueError(f"n_action_steps={value} exceeds the checkpoint's chunk_size={config.chunk_size}")
+        setattr(config, key, value)
     policy = get_policy_class(config.type).from_pretrained(path, config=config)
     policy.eval()
     overrides = {"device_processor": {"device": device}}
@@ -68,15 +96,18 @@ def to_policy_batch(obs: dict[str, np.ndarray], task: str, image_keys=None) -> d
 
 
 def _episodes(args: tuple) -> list[dict]:
-    policy_path, task, seeds, device, video_dir, video_seeds, overrides = args
+    policy_path, task, seeds, device, video_dir, video_seeds, overrides, inference = args
     import torch
 
     import sata  # noqa: F401  (MUJOCO_GL before mujoco)
     from sata.envs import make
 
     torch.set_num_threads(1)
-    policy, pre, post = load_policy(policy_path, device)
-    env = make(task, **(overrides or {}))
+    policy, pre, post = load_policy(policy_path, device, inference)
+    overrides = dict(overrides or {})
+    if ENV_STATE_KEY in policy.config.input_features:  # a policy that reads the privileged state (rung 0)
+        overrides.setdefault("privileged_state", True)
+    env = make(task, **overrides)
     records = []
     for seed in seeds:
         obs, info = env.reset(seed=seed)
@@ -119,8 +150,10 @@ def evaluate(
     n_videos: int = 3,
     device: str = "cpu",
     env_overrides: dict | None = None,
+    inference: dict | None = None,
 ) -> dict:
-    """Rolls the policy out on ``episodes`` evaluation seeds; returns the summary and per-episode records."""
+    """Rolls the policy out on ``episodes`` evaluation seeds; returns the summary and per-episode records.
+    ``inference``: ``inference_settings(...)`` overrides of the checkpoint's chunk execution."""
     from sata.data.seeds import evaluation_seeds
     from sata.envs import task_class
 
@@ -130,7 +163,9 @@ def evaluate(
     seeds = evaluation_seeds(episodes, start=seed_start)
     video_seeds = set(seeds[:n_videos]) if video_dir is not None else set()
     workers = max(1, min(workers, len(seeds)))
-    jobs = [(str(path), task, seeds[i::workers], device, video_dir, video_seeds, env_overrides) for i in range(workers)]
+    inference = inference or {}
+    jobs = [(str(path), task, seeds[i::workers], device, video_dir, video_seeds, env_overrides, inference)
+            for i in range(workers)]  # fmt: skip
     t0 = time.perf_counter()
     if workers == 1:
         parts = [_episodes(jobs[0])]
@@ -146,6 +181,7 @@ def evaluate(
         "episodes": len(records),
         "seeds": [seeds[0], seeds[-1]] if seeds else [],
         "env_overrides": env_overrides or {},
+        "inference": {k: inference.get(k, config.get(k)) for k in INFERENCE_KEYS},
         "wall_s": time.perf_counter() - t0,
         **summarize(records),
         "episode_records": records,
@@ -161,4 +197,10 @@ def format_summary(result: dict) -> str:
             + (f"/{result['policy_method']}" if result.get("policy_method") else "") + f"), {result['episodes']} "
             f"episodes: SR {result['success_rate']:.2f} [{lo:.2f}, {hi:.2f}]  FC "
             f"{result['first_contact_success_rate']:.2f} [{flo:.2f}, {fhi:.2f}]  time {time_s}"
-            + (f"  progress {result['progress']:.2f}" if "progress" in result else ""))  # fmt: skip
+            + (f"  progress {result['progress']:.2f}" if "progress" in result else "")
+            + (f"  [inference {_inference_text(result['inference'])}]" if result.get("inference") else ""))  # fmt: skip
+
+
+def _inference_text(inference: dict) -> str:
+    m = inference.get("temporal_ensemble_coeff")
+    return f"temporal ensembling {m:g}" if m is not None else f"{inference.get('n_action_steps')} actions per query"

@@ -31,6 +31,11 @@ METHODS: dict[str, dict[str, object]] = {
                       "pose_encoding": "raw", "fusion": "film"},
     "sata_world": {"tactile_mode": "tokens", "pose_usage": "token", "anchor_frame": "world",
                    "pose_encoding": "fourier", "fusion": "film"},
+    # The learnability ladder's rung 0 (not a method of the paper): joint state plus the task's privileged
+    # low-dimensional state (observation.environment_state: object poses, hidden task parameters), no images.
+    # Its success rate is the ceiling of the pipeline (data, chunking, normalisation, inference) on a task.
+    "privileged_state": {"tactile_mode": "none", "pose_usage": "none", "use_cameras": False,
+                         "use_environment_state": True},
 }  # fmt: skip
 
 # size -> the fields it sets.
@@ -83,6 +88,10 @@ class SataConfig(PreTrainedConfig):
     # Tactile image key -> URDF sensor link. Empty: every image key "<prefix><name>" maps to link "<name>_tactile".
     tactile_links: dict[str, str] = field(default_factory=dict)
     tactile_key_prefix: str = "observation.images.tactile_"
+    # Camera tokens (None: from the method preset; True for every method of the paper).
+    use_cameras: bool | None = None
+    # A token of observation.environment_state (None: from the method preset; only the privileged rung 0 uses it).
+    use_environment_state: bool | None = None
 
     # ---- the representation (None: from the method preset)
     tactile_mode: str | None = None  # "none" | "tokens"
@@ -128,6 +137,7 @@ class SataConfig(PreTrainedConfig):
         default_factory=lambda: {
             "VISUAL": NormalizationMode.MEAN_STD,
             "STATE": NormalizationMode.IDENTITY,
+            "ENV": NormalizationMode.MEAN_STD,
             "ACTION": NormalizationMode.MEAN_STD,
         }
     )
@@ -152,7 +162,8 @@ class SataConfig(PreTrainedConfig):
                 if getattr(self, name) is None:
                     setattr(self, name, value)
         # Fields a method does not use get a harmless default.
-        for name, default in (("pose_encoding", "fourier"), ("fusion", "film"), ("anchor_frame", "hand")):
+        for name, default in (("pose_encoding", "fourier"), ("fusion", "film"), ("anchor_frame", "hand"),
+                              ("use_cameras", True), ("use_environment_state", False)):  # fmt: skip
             if getattr(self, name) is None:
                 setattr(self, name, default)
         _choose("tactile_mode", self.tactile_mode, TACTILE_MODES)
@@ -189,7 +200,9 @@ class SataConfig(PreTrainedConfig):
 
     @property
     def camera_features(self) -> list[str]:
-        """Image keys that are cameras: every visual input that is not a tactile image."""
+        """Image keys that are cameras: every visual input that is not a tactile image (none if not use_cameras)."""
+        if not self.use_cameras:
+            return []
         tactile = set(self.tactile_links) | {k for k in self.image_features if k.startswith(self.tactile_key_prefix)}
         return [k for k in self.image_features if k not in tactile]
 
@@ -198,7 +211,12 @@ class SataConfig(PreTrainedConfig):
             raise ValueError(
                 f"SaTA needs 'observation.state' (joint positions); the inputs are: {sorted(self.input_features)}"
             )
-        if not self.camera_features and not self.tactile_features:
+        if self.use_environment_state and self.env_state_feature is None:
+            raise ValueError(
+                f"method {self.method!r} reads 'observation.environment_state' (record it with `sata collect "
+                f"--privileged-state`); the inputs are: {sorted(self.input_features)}"
+            )
+        if not self.camera_features and not self.tactile_features and not self.use_environment_state:
             raise ValueError(f"SaTA needs a camera or a tactile image; the inputs are: {sorted(self.input_features)}")
         for key in self.tactile_links:
             if key not in self.input_features:

@@ -23,7 +23,7 @@ from lerobot.policies.act.modeling_act import (
     create_sinusoidal_pos_embedding,
 )
 from lerobot.policies.pretrained import PreTrainedPolicy
-from lerobot.utils.constants import ACTION, OBS_STATE
+from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_STATE
 from torch import Tensor, nn
 from torchvision.models._utils import IntermediateLayerGetter
 from torchvision.ops.misc import FrozenBatchNorm2d
@@ -199,7 +199,10 @@ class SataModel(nn.Module):
         state_in = J + (S * pose_dim if config.pose_usage == "state" else 0)
         self.state_proj = nn.Linear(state_in, D)
         self.latent_proj = nn.Linear(config.latent_dim, D)
-        self.token_pos_1d = nn.Embedding(2, D)  # latent, state
+        self.use_env_state = bool(config.use_environment_state)
+        if self.use_env_state:  # rung 0: the privileged state as one more token
+            self.env_state_proj = nn.Linear(config.env_state_feature.shape[0], D)
+        self.token_pos_1d = nn.Embedding(3 if self.use_env_state else 2, D)  # latent, state[, environment state]
 
         self.encoder = ACTEncoder(config)
         self.decoder = ACTDecoder(config)
@@ -255,8 +258,10 @@ class SataModel(nn.Module):
         state_in = state_n
         if cfg.pose_usage == "state":
             state_in = torch.cat([state_n, self.global_pose_encoder(poses).flatten(1)], dim=-1)  # (B, J + S*P)
-        tokens += [self.latent_proj(z).unsqueeze(0), self.state_proj(state_in).unsqueeze(0)]
-        pos += [self.token_pos_1d.weight[:1, None], self.token_pos_1d.weight[1:, None]]
+        tokens += [self.latent_proj(z).unsqueeze(0), self.state_proj(state_in).unsqueeze(0)]  # (1, B, D) each
+        if self.use_env_state:
+            tokens.append(self.env_state_proj(batch[OBS_ENV_STATE]).unsqueeze(0))  # (1, B, D), normalised
+        pos += [self.token_pos_1d.weight[:, None][i : i + 1] for i in range(len(tokens))]  # (1, 1, D) each
         for i, key in enumerate(self.camera_keys):
             fmap = self.camera_proj(_features(self.backbone, batch[key]))  # (B, D, h, w)
             cam_pos = self.camera_pos_2d(fmap) + self.camera_embed.weight[i][None, :, None, None]  # (1, D, h, w)
@@ -311,7 +316,8 @@ class SataPolicy(PreTrainedPolicy):
             self._action_queue = deque(maxlen=self.config.n_action_steps)
 
     def _check(self, batch: dict[str, Tensor], training: bool) -> None:
-        required = [OBS_STATE, *self.model.camera_keys, *self.model.tactile_keys] + ([ACTION] if training else [])
+        required = [OBS_STATE, *self.model.camera_keys, *self.model.tactile_keys]
+        required += ([OBS_ENV_STATE] if self.model.use_env_state else []) + ([ACTION] if training else [])
         missing = [k for k in required if k not in batch]
         if missing:
             raise KeyError(f"batch lacks {missing}; it has: {sorted(batch)}")
