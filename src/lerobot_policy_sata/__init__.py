@@ -6,8 +6,15 @@ SaTA's distribution is called ``lerobot_policy_sata`` for that reason, and this 
 imports: importing ``sata.policies.sata`` registers ``SataConfig`` as ``--policy.type=sata``; LeRobot then
 finds ``SataPolicy`` in ``modeling_sata`` and ``make_sata_pre_post_processors`` in ``processor_sata`` by its
 naming convention.
+
+It also installs SaTA's training data path (``sata.data.cache``): the dataset ``lerobot-train`` makes decodes
+its images once into shared memory instead of once per sample, and reads action chunks without decoding
+images; the samples are LeRobot's own, bit for bit. ``SATA_FRAME_CACHE=0`` in the environment switches it off.
 """
 
+from sata.data import cache as _cache
 from sata.policies.sata import SataConfig, SataPolicy, make_sata_pre_post_processors
+
+_cache.install_lerobot_hook()
 
 __all__ = ["SataConfig", "SataPolicy", "make_sata_pre_post_processors"]

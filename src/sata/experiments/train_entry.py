@@ -8,51 +8,22 @@ loading against 0.3 s in the update. The fix reads the numeric columns straight 
 decoding) and gives the same tensors (``tests/test_benchmark_e2e.py`` checks it); anything else (image
 columns, a dataset with an index mapping) goes through LeRobot's own code. Training is otherwise LeRobot's
 ``lerobot.scripts.lerobot_train.main``: the same parser, flags, checkpoints and resume.
+
+The frame cache (``sata.data.cache``: every image decoded once, shared by the DataLoader's workers) is
+installed by the plugin module ``lerobot_policy_sata``, which LeRobot imports at startup, so plain
+``lerobot-train --policy.type=sata`` gets it too; this entry point adds only the class-level action-chunk fix
+(which the cached reader also carries, for spawned workers).
 """
 
 from __future__ import annotations
 
-import numpy as np
-
-
-def _arrow_rows(table, key: str, rows: list[int]):
-    """(len(rows), ...) numpy array of a numeric (or fixed-length list) column, or None if it is not one."""
-    import pyarrow as pa
-
-    col = table.column(key).take(pa.array(rows, type=pa.int64())).combine_chunks()
-    t = col.type
-    if pa.types.is_list(t) or pa.types.is_fixed_size_list(t) or pa.types.is_large_list(t):
-        vt = t.value_type
-        if not (pa.types.is_floating(vt) or pa.types.is_integer(vt)) or col.null_count:
-            return None
-        flat = col.flatten().to_numpy(zero_copy_only=False)
-        return flat.reshape(len(rows), -1) if len(rows) else flat.reshape(0, 0)
-    if pa.types.is_floating(t) or pa.types.is_integer(t) or pa.types.is_boolean(t):
-        return col.to_numpy(zero_copy_only=False)
-    return None
+from sata.data.cache import arrow_rows as _arrow_rows  # noqa: F401  (kept for callers of the old name)
+from sata.data.cache import query_hf_dataset_fast
 
 
 def fast_query_hf_dataset(self, query_indices: dict[str, list[int]]) -> dict:
     """Drop-in for ``DatasetReader._query_hf_dataset`` that does not decode images to read actions."""
-    import torch
-
-    ds = self.hf_dataset
-    if getattr(ds, "_indices", None) is not None:
-        return _ORIGINAL(self, query_indices)
-    result: dict = {}
-    rest: dict[str, list[int]] = {}
-    for key, q_idx in query_indices.items():
-        if key in self._meta.video_keys:
-            continue
-        rows = q_idx if self._absolute_to_relative_idx is None else [self._absolute_to_relative_idx[i] for i in q_idx]
-        values = None if key in self._meta.camera_keys else _arrow_rows(ds.data, key, list(rows))
-        if values is None:
-            rest[key] = q_idx
-        else:
-            result[key] = torch.from_numpy(np.array(values))  # a copy: Arrow's buffers are read-only
-    if rest:
-        result.update(_ORIGINAL(self, rest))
-    return result
+    return query_hf_dataset_fast(self, query_indices, _ORIGINAL)
 
 
 _ORIGINAL = None

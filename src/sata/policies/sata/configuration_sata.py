@@ -38,11 +38,11 @@ SIZES: dict[str, dict[str, object]] = {
     # The paper's scale (a GPU): ResNet18 for cameras and tactile images, ACT's original widths, chunks of 100.
     "paper": {"backbone": "resnet18", "tactile_backbone": "resnet18", "dim_model": 512, "n_heads": 8,
               "dim_feedforward": 3200, "n_encoder_layers": 4, "n_decoder_layers": 4, "n_vae_encoder_layers": 4,
-              "chunk_size": 100, "n_action_steps": 100, "cnn_width": 64},
+              "chunk_size": 100, "n_action_steps": 100, "cnn_width": 64, "camera_pool": 0},
     # Small enough to train on two CPU cores: a narrow CNN, width 64, 2 encoder and 2 decoder layers.
     "cpu": {"backbone": "cnn", "tactile_backbone": "cnn", "dim_model": 64, "n_heads": 4, "dim_feedforward": 256,
             "n_encoder_layers": 2, "n_decoder_layers": 2, "n_vae_encoder_layers": 2, "chunk_size": 20,
-            "n_action_steps": 10, "cnn_width": 32},
+            "n_action_steps": 10, "cnn_width": 32, "camera_pool": 0},
 }  # fmt: skip
 
 TACTILE_MODES = ("none", "tokens")
@@ -102,6 +102,10 @@ class SataConfig(PreTrainedConfig):
     tactile_backbone: str | None = None  # shared tactile backbone
     pretrained_backbone_weights: str | None = None  # torchvision weights name; None (cannot download here)
     cnn_width: int | None = None  # channels of the narrow CNN's last layer
+    # Camera tokens: the backbone's feature map average-pooled to camera_pool x camera_pool (adaptive pooling;
+    # camera_pool**2 tokens per camera) before the projection to the model width. 0: the map as it is (ACT's
+    # one token per feature-map pixel; 8 x 8 = 64 tokens per 64 x 64 camera with the narrow CNN).
+    camera_pool: int | None = None
     dim_model: int | None = None
     n_heads: int | None = None
     dim_feedforward: int | None = None
@@ -116,6 +120,14 @@ class SataConfig(PreTrainedConfig):
     n_vae_encoder_layers: int | None = None
     dropout: float = 0.1
     kl_weight: float = 10.0
+
+    # ---- execution (speed only; none of these changes the parameters or what a checkpoint contains)
+    # Run the forward pass under bfloat16 autocast on the CPU (training and inference; the loss, the state
+    # normalisation and the outputs stay float32). "auto": where the CPU has native bf16 (avx512_bf16 or AMX,
+    # see modeling_sata.cpu_has_native_bf16); "on" / "off" force it. Ignored on other devices.
+    cpu_bf16: str = "off"
+    # Backbones (camera and tactile CNNs) in channels_last memory format: oneDNN's preferred layout on CPU.
+    channels_last: bool = False
 
     # ---- chunks and inference
     chunk_size: int | None = None
@@ -163,6 +175,9 @@ class SataConfig(PreTrainedConfig):
         _choose("backbone", self.backbone, BACKBONES)
         _choose("tactile_backbone", self.tactile_backbone, BACKBONES)
         _choose("pose_rotation", self.pose_rotation, ("rotvec", "rot6d"))
+        _choose("cpu_bf16", self.cpu_bf16, ("auto", "on", "off"))
+        if self.camera_pool < 0:
+            raise ValueError(f"camera_pool={self.camera_pool}: expected 0 (no pooling) or a positive side")
         if self.tactile_mode == "none" and self.pose_usage != "none":
             raise ValueError(f"pose_usage={self.pose_usage!r} needs tactile sensors, but tactile_mode is 'none'")
         if self.dim_model % self.n_heads:

@@ -71,7 +71,23 @@ def make_kinematics(config: SataConfig) -> SensorKinematics:
 
 
 # --------------------------------------------------------------------------------------------------
-# Backbones
+# Backbones and execution
+
+
+def cpu_has_native_bf16() -> bool:
+    """Whether this CPU computes bfloat16 natively (avx512_bf16 or AMX tiles) and oneDNN can use it."""
+    try:
+        native = torch.cpu._is_avx512_bf16_supported() or torch.cpu._is_amx_tile_supported()
+        return bool(native and torch.backends.mkldnn.is_available() and torch.ops.mkldnn._is_mkldnn_bf16_supported())
+    except (AttributeError, RuntimeError):
+        return False
+
+
+def use_cpu_bf16(config: SataConfig, device: torch.device) -> bool:
+    """``config.cpu_bf16`` resolved for a tensor on ``device``: bf16 autocast only on the CPU."""
+    if device.type != "cpu" or config.cpu_bf16 == "off":
+        return False
+    return config.cpu_bf16 == "on" or cpu_has_native_bf16()
 
 
 def make_backbone(name: str, in_channels: int, cnn_width: int, pretrained: str | None) -> tuple[nn.Module, int]:
@@ -126,7 +142,10 @@ class TactileTokenizer(nn.Module):
 
     def forward(self, images: Tensor, poses: Tensor | None) -> Tensor:
         B, S = images.shape[:2]
-        x = _features(self.backbone, images.flatten(0, 1))  # (B*S, C', h, w)
+        images = images.flatten(0, 1)  # (B*S, C, H, W)
+        if self.config.channels_last:
+            images = images.contiguous(memory_format=torch.channels_last)
+        x = _features(self.backbone, images)  # (B*S, C', h, w)
         if self.pose_encoder is not None:
             cond = self.pose_encoder(poses.flatten(0, 1))  # (B*S, E)
             if self.config.fusion == "film":
@@ -201,6 +220,11 @@ class SataModel(nn.Module):
         self.latent_proj = nn.Linear(config.latent_dim, D)
         self.token_pos_1d = nn.Embedding(2, D)  # latent, state
 
+        if config.channels_last:  # the convolutions' weights in oneDNN's preferred layout (values unchanged)
+            for name in ("backbone", "tactile"):
+                if hasattr(self, name):
+                    getattr(self, name).to(memory_format=torch.channels_last)
+
         self.encoder = ACTEncoder(config)
         self.decoder = ACTDecoder(config)
         self.decoder_pos_embed = nn.Embedding(config.chunk_size, D)
@@ -223,6 +247,27 @@ class SataModel(nn.Module):
         return self.tactile(images, poses if self.config.pose_usage == "token" else None), poses
 
     def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, tuple[Tensor, Tensor] | tuple[None, None]]:
+        state = batch[OBS_STATE]
+        if not use_cpu_bf16(self.config, state.device):
+            return self._forward(batch)
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            actions, (mu, log_var) = self._forward(batch)
+        if mu is not None:
+            mu, log_var = mu.float(), log_var.float()
+        return actions.float(), (mu, log_var)
+
+    def _camera_features(self, image: Tensor) -> Tensor:
+        """(B, 3, H, W) -> (B, D, h, w): backbone, optional average pooling to camera_pool x camera_pool, 1x1
+        projection (pooling first: the projection is linear, so the order does not change the result)."""
+        if self.config.channels_last:
+            image = image.contiguous(memory_format=torch.channels_last)
+        fmap = _features(self.backbone, image)  # (B, C', h, w)
+        pool = self.config.camera_pool
+        if pool and (fmap.shape[-2] > pool or fmap.shape[-1] > pool):
+            fmap = F.adaptive_avg_pool2d(fmap, pool)
+        return self.camera_proj(fmap).contiguous()  # (B, D, h', w')
+
+    def _forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, tuple[Tensor, Tensor] | tuple[None, None]]:
         cfg = self.config
         state = batch[OBS_STATE]  # (B, J) raw
         B = state.shape[0]
@@ -258,7 +303,7 @@ class SataModel(nn.Module):
         tokens += [self.latent_proj(z).unsqueeze(0), self.state_proj(state_in).unsqueeze(0)]
         pos += [self.token_pos_1d.weight[:1, None], self.token_pos_1d.weight[1:, None]]
         for i, key in enumerate(self.camera_keys):
-            fmap = self.camera_proj(_features(self.backbone, batch[key]))  # (B, D, h, w)
+            fmap = self._camera_features(batch[key])  # (B, D, h, w)
             cam_pos = self.camera_pos_2d(fmap) + self.camera_embed.weight[i][None, :, None, None]  # (1, D, h, w)
             tokens.append(fmap.flatten(2).permute(2, 0, 1))  # (h*w, B, D)
             pos.append(cam_pos.flatten(2).permute(2, 0, 1))  # (h*w, 1, D)

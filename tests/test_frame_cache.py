@@ -1,0 +1,105 @@
+"""The frame cache (``sata.data.cache``) gives LeRobot's own samples, bit for bit: compared with an unpatched
+``LeRobotDataset.__getitem__`` on a collected dataset (all episodes and an episode subset), through a
+DataLoader with spawned workers (LeRobot's default context), and through ``make_dataset`` when the plugin's
+hook is installed."""
+
+from __future__ import annotations
+
+import pickle
+
+import pytest
+import torch
+
+from sata.data import cache
+
+
+@pytest.fixture(scope="module")
+def dataset_root(tmp_path_factory):
+    from sata.data.collect import collect
+
+    return collect("card_slide", 2, tmp_path_factory.mktemp("fc") / "data", progress=False, commit_every=2)
+
+
+def _assert_same(a: dict, b: dict) -> None:
+    assert list(a) == list(b)
+    for k, v in a.items():
+        if isinstance(v, torch.Tensor):
+            assert v.dtype == b[k].dtype and v.shape == b[k].shape and torch.equal(v, b[k]), k
+        else:
+            assert v == b[k], k
+
+
+def _dataset(root, episodes=None, delta=None):
+    from lerobot.datasets import LeRobotDataset
+
+    delta = delta or {"action": [i / 30 for i in range(20)]}
+    return LeRobotDataset("local/sata_card_slide", root=root, delta_timestamps=delta, episodes=episodes)
+
+
+@pytest.mark.parametrize("episodes", [None, [1]])
+def test_cached_samples_are_lerobots(dataset_root, episodes):
+    ref_ds = _dataset(dataset_root, episodes)
+    ds = _dataset(dataset_root, episodes)
+    assert cache.attach_frame_cache(ds)
+    assert isinstance(ds.reader, cache.CachedDatasetReader)
+    keys = cache.cacheable_keys(ds)
+    assert len(keys) == 7 and all(ds.reader._frame_cache[k].dtype == torch.uint8 for k in keys)
+    n = len(ds)
+    for i in [0, 1, n // 2, n - 2, n - 1]:
+        _assert_same(ref_ds[i], ds[i])
+
+
+def test_cached_image_history_is_lerobots(dataset_root):
+    """Image keys in delta_timestamps (a history of frames) come from the cache, identical to LeRobot's."""
+    delta = {"action": [i / 30 for i in range(5)], "observation.images.head": [-2 / 30, -1 / 30, 0.0]}
+    ref_ds, ds = _dataset(dataset_root, delta=delta), _dataset(dataset_root, delta=delta)
+    assert cache.attach_frame_cache(ds)
+    for i in [0, 1, 7, len(ds) - 1]:
+        _assert_same(ref_ds[i], ds[i])
+
+
+def test_size_limit_and_pickling(dataset_root):
+    ds = _dataset(dataset_root)
+    assert not cache.attach_frame_cache(ds, max_bytes=1)  # too large: LeRobot's own reader stays
+    assert not isinstance(ds.reader, cache.CachedDatasetReader)
+    assert cache.attach_frame_cache(ds, max_bytes=1, force=True)
+    again = pickle.loads(pickle.dumps(ds))  # what a spawned DataLoader worker receives
+    assert isinstance(again.reader, cache.CachedDatasetReader)
+    _assert_same(ds[3], again[3])
+
+
+def test_spawned_workers_give_the_same_batches(dataset_root):
+    ref_ds, ds = _dataset(dataset_root), _dataset(dataset_root)
+    assert cache.attach_frame_cache(ds)
+    idx = list(range(0, len(ds), 37))[:8]
+    sub_ref, sub = torch.utils.data.Subset(ref_ds, idx), torch.utils.data.Subset(ds, idx)
+    ref = next(iter(torch.utils.data.DataLoader(sub_ref, batch_size=len(idx), num_workers=0)))
+    loader = torch.utils.data.DataLoader(sub, batch_size=len(idx), num_workers=1, multiprocessing_context="spawn")
+    new = next(iter(loader))
+    _assert_same(ref, new)
+
+
+def test_make_dataset_hook(dataset_root, monkeypatch):
+    """The hook the plugin installs caches the dataset lerobot-train makes; SATA_FRAME_CACHE=0 switches it off."""
+    from lerobot.configs.default import DatasetConfig
+    from lerobot.configs.train import TrainPipelineConfig
+    from lerobot.datasets import factory
+
+    from sata.policies.sata import SataConfig
+
+    policy = SataConfig(method="vision_only", device="cpu")
+    cfg = TrainPipelineConfig(dataset=DatasetConfig(repo_id="local/sata_card_slide", root=str(dataset_root)),
+                              policy=policy)  # fmt: skip
+    cache.uninstall_lerobot_hook()
+    try:
+        monkeypatch.setenv(cache.ENV, "0")
+        assert not cache.install_lerobot_hook()
+        assert not isinstance(factory.make_dataset(cfg).reader, cache.CachedDatasetReader)
+        monkeypatch.setenv(cache.ENV, "auto")
+        assert cache.install_lerobot_hook()
+        ds = factory.make_dataset(cfg)
+        assert isinstance(ds.reader, cache.CachedDatasetReader)
+        monkeypatch.setenv(cache.ENV, "0")  # read at make_dataset time, too
+        assert not isinstance(factory.make_dataset(cfg).reader, cache.CachedDatasetReader)
+    finally:
+        cache.uninstall_lerobot_hook()
