@@ -11,11 +11,14 @@ from sata.robot import FINGERS, ROBOT_JOINTS
 J = len(ROBOT_JOINTS)
 TACTILE_KEYS = [f"observation.images.tactile_{f}" for f in FINGERS]
 CAMERA = "observation.images.head"
+ENV_STATE = "observation.environment_state"
+E = 11  # the card_slide task's privileged state width
 
 
 def features(camera_hw=(32, 32), tactile_hw=(16, 16)) -> dict[str, PolicyFeature]:
     f = {"observation.state": PolicyFeature(FeatureType.STATE, (J,)),
-         CAMERA: PolicyFeature(FeatureType.VISUAL, (3, *camera_hw))}  # fmt: skip
+         CAMERA: PolicyFeature(FeatureType.VISUAL, (3, *camera_hw)),
+         ENV_STATE: PolicyFeature(FeatureType.ENV, (E,))}  # fmt: skip
     for key in TACTILE_KEYS:
         f[key] = PolicyFeature(FeatureType.VISUAL, (3, *tactile_hw))
     return f
@@ -24,10 +27,10 @@ def features(camera_hw=(32, 32), tactile_hw=(16, 16)) -> dict[str, PolicyFeature
 def make_config(method: str = "sata", **overrides) -> SataConfig:
     overrides.setdefault("chunk_size", 8)
     overrides.setdefault("n_action_steps", 4)
+    overrides.setdefault("input_features", features())
     return SataConfig(
         method=method,
         size="cpu",
-        input_features=features(),
         output_features={"action": PolicyFeature(FeatureType.ACTION, (J,))},
         device="cpu",
         **overrides,
@@ -42,7 +45,7 @@ def make_policy(method: str = "sata", seed: int = 0, **overrides) -> SataPolicy:
 def make_batch(config: SataConfig, B: int = 3, seed: int = 0, training: bool = True) -> dict[str, torch.Tensor]:
     g = torch.Generator().manual_seed(seed)
     batch = {"observation.state": (torch.rand(B, J, generator=g) - 0.5) * 0.6,
-             CAMERA: torch.randn(B, 3, 32, 32, generator=g)}  # fmt: skip
+             CAMERA: torch.randn(B, 3, 32, 32, generator=g), ENV_STATE: torch.randn(B, E, generator=g)}  # fmt: skip
     for key in TACTILE_KEYS:
         batch[key] = torch.randn(B, 3, 16, 16, generator=g)
     if training:

@@ -7,7 +7,7 @@ import math
 import pytest
 import torch
 
-from policy_fixtures import CAMERA, TACTILE_KEYS, make_batch, make_config, make_policy, observation
+from policy_fixtures import CAMERA, ENV_STATE, TACTILE_KEYS, make_batch, make_config, make_policy, observation
 from sata.policies.sata import METHODS, SataConfig, SataPolicy
 from sata.robot import ARM_JOINTS, ROBOT_JOINTS
 
@@ -137,7 +137,9 @@ def test_missing_key_lists_the_batch_keys():
     policy = make_policy("sata")
     batch = observation(make_batch(policy.config, training=False))
     del batch[CAMERA]
-    with pytest.raises(KeyError, match=r"lacks \['observation.images.head'\]; it has: \['observation.images.tact"):
+    with pytest.raises(
+        KeyError, match=r"lacks \['observation.images.head'\]; it has: \['observation.environment_state', 'obs"
+    ):
         policy.predict_action_chunk(batch)
 
 
@@ -220,3 +222,52 @@ def test_a_joint_that_never_moves_normalises_to_zero():
     # Unnormalising gives the constant back; the caller's statistics are untouched.
     torch.testing.assert_close(post(z)[:, 0], torch.full((4,), 1.2345), rtol=0, atol=1e-6)
     assert float(stats["action"]["std"][0]) == 0.0
+
+
+def test_only_the_privileged_rung_reads_the_environment_state():
+    """Rung 0 (``privileged_state``) acts on joint state + observation.environment_state and no image; every
+    method of the paper ignores the environment state even when the dataset carries it."""
+    obs = observation(make_batch(make_config(), seed=1, training=False))
+    moved = {**obs, ENV_STATE: obs[ENV_STATE] + 1.0}
+    no_images = {k: v for k, v in obs.items() if not k.startswith("observation.images.")}
+    priv = make_policy("privileged_state")
+    assert priv.model.camera_keys == [] and priv.model.tactile_keys == []
+    chunk = priv.predict_action_chunk(no_images)  # no image needed
+    assert not torch.allclose(chunk, priv.predict_action_chunk({**no_images, ENV_STATE: moved[ENV_STATE]}))
+    with pytest.raises(KeyError, match=r"observation\.environment_state"):
+        priv.predict_action_chunk({k: v for k, v in no_images.items() if k != ENV_STATE})
+    for method in ("vision_only", "sata"):
+        policy = make_policy(method)
+        torch.testing.assert_close(policy.predict_action_chunk(obs), policy.predict_action_chunk(moved), rtol=0, atol=0)
+
+
+def test_privileged_rung_without_environment_state_says_how_to_record_it():
+    from policy_fixtures import features
+
+    inputs = {k: v for k, v in features().items() if k != ENV_STATE}
+    config = make_config("privileged_state", input_features=inputs)
+    with pytest.raises(ValueError, match="--privileged-state"):
+        SataPolicy(config)
+
+
+def test_random_shift_moves_each_image_by_an_integer_offset_within_the_pad():
+    from sata.policies.sata.modeling_sata import random_shift
+
+    g = torch.Generator().manual_seed(0)
+    x = torch.rand(16, 3, 12, 10, generator=g)
+    out = random_shift(x, 2, generator=torch.Generator().manual_seed(1))
+    assert out.shape == x.shape
+    padded = torch.nn.functional.pad(x, (2, 2, 2, 2), mode="replicate")
+    offsets = set()
+    for i in range(16):  # each output is exactly one crop of the padded image (hand search over the 25 offsets)
+        hits = [(dy, dx) for dy in range(5) for dx in range(5) if torch.equal(padded[i, :, dy:dy + 12, dx:dx + 10],
+                                                                               out[i])]  # fmt: skip
+        assert hits, i
+        offsets.add(hits[0])
+    assert len(offsets) > 1  # per-sample offsets, not one for the batch
+    assert torch.equal(random_shift(x, 0), x)
+    # The cpu size shifts cameras by 4 px in training; evaluation sees the images as they are.
+    policy = make_policy("sata")
+    assert policy.config.camera_shift_px == 4
+    obs = observation(make_batch(policy.config, seed=2, training=False))
+    torch.testing.assert_close(policy.predict_action_chunk(obs), policy.predict_action_chunk(obs), rtol=0, atol=0)

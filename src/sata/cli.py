@@ -513,7 +513,56 @@ def _run_demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def _ladder_arguments(p: argparse.ArgumentParser) -> None:
+    from sata.experiments.ladder import INFERENCE, RUNG0
+
+    p.add_argument("--task", default="card_slide", help="a registered task (default: card_slide)")
+    p.add_argument("--out", required=True, help="folder: data/, runs/ (every checkpoint kept), ladder.json, ladder.md")
+    p.add_argument(
+        "--methods",
+        nargs="+",
+        default=[RUNG0, "vision_only", "sata"],
+        help=f"rung 0 is {RUNG0!r} (privileged state, no image); default: it, vision_only and sata",
+    )
+    p.add_argument("--seeds", nargs="+", type=int, default=[0], help="training seeds")
+    p.add_argument("--demos", type=int, help="demonstrations (default: the cpu preset's)")
+    p.add_argument("--steps", type=int, help="training steps (default: the cpu preset's)")
+    p.add_argument("--checkpoints", type=int, default=4, help="checkpoints per run, each evaluated in rung 2")
+    p.add_argument("--eval-episodes", type=int, default=20, help="episodes per evaluation")
+    p.add_argument(
+        "--settings", nargs="+", default=list(INFERENCE), choices=list(INFERENCE), help="rung 1's inference settings"
+    )
+    p.add_argument("--rung2-setting", default="ensemble", choices=list(INFERENCE))
+    p.add_argument(
+        "--policy",
+        type=_env_override,
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="extra --policy.KEY=VALUE for lerobot-train (repeatable)",
+    )
+    p.add_argument("--shard", metavar="I/N", help="every N-th run from the I-th (0-based), for N processes")
+
+
+def _run_ladder(args: argparse.Namespace) -> int:
+    if _report_unknown_task(args.task):
+        return 2
+    from sata.experiments import ladder, protocol
+
+    try:
+        ladder.run_ladder(args.out, args.task, methods=args.methods, seeds=args.seeds, demos=args.demos,
+                          steps=args.steps, checkpoints=args.checkpoints, eval_episodes=args.eval_episodes,
+                          settings=args.settings, rung2_setting=args.rung2_setting,
+                          policy_overrides=dict(args.policy) or None, shard=args.shard)  # fmt: skip
+    except (protocol.RunConfigMismatchError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    return 0
+
+
 COMMANDS_EXPERIMENTS: dict[str, Command] = {
+    "ladder": Command("the learnability ladder of a task: rung 0 (privileged state), inference settings, success "
+                      "against steps", _ladder_arguments, _run_ladder),
     "benchmark": Command("the paper's protocol: collect, train (lerobot-train), evaluate every (task, method, seed); "
                          "tables", _benchmark_arguments, _run_benchmark),
     "tables": Command("Tables I, II, transfer and plots from a benchmark's JSON files", _tables_arguments, _run_tables),

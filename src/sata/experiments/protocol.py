@@ -70,6 +70,15 @@ class Preset:
     methods: tuple[str, ...] | None = None  # None: Table I's methods everywhere, Table II's on the ablation task
     n_videos: int = 0  # videos of the first evaluation episodes of each run
     checkpoints: int = 4  # checkpoints per training (resume points); only the last is kept at the end
+    keep_checkpoints: bool = False  # keep every checkpoint (the ladder evaluates them by rollouts)
+    # Which scripted expert records the demonstrations: "privileged", "blind", "observed", or "auto" (the
+    # observed expert where the task has one: its actions are a function of what the policy observes).
+    expert: str = "privileged"
+    # Record observation.environment_state (the privileged state) too, so that the ladder's rung 0 can train
+    # on the same demonstrations; the paper's methods ignore it.
+    privileged_state: bool = False
+    # How the trained policies run in evaluation (sata.eval.rollout.inference_settings); empty: as trained.
+    inference: dict = field(default_factory=dict)
     scaled_down: str = ""  # what differs from the paper's recipe, said in the output and in the tables
 
     def to_dict(self) -> dict[str, Any]:
@@ -80,6 +89,7 @@ PRESETS: dict[str, Preset] = {
     "paper": Preset("paper", "paper", demos=200, epochs=20, batch_size=64, lr=1e-4, seeds=(0, 1, 2),
                     eval_episodes=20, device="cuda"),
     "cpu": Preset("cpu", "cpu", demos=20, epochs=10, batch_size=64, lr=1e-4, seeds=(0, 1, 2), eval_episodes=10,
+                  expert="auto", privileged_state=True,
                   scaled_down="20 demonstrations per task instead of 200, 10 epochs instead of 20, 10 evaluation "
                   "episodes per run, the cpu-size policy (narrow CNNs, width 64, 2+2 layers, chunks of 20)"),
     "demo": Preset("demo", "cpu", demos=16, epochs=0, batch_size=32, lr=1e-4, seeds=(0,), eval_episodes=5,
@@ -182,7 +192,23 @@ def transfer_regions(task: str, shift_m: float) -> tuple[dict, dict]:
     return ({"base_pos_m": [x, round(y - shift_m, 6), z]}, {"base_pos_m": [x, round(y + shift_m, 6), z]})
 
 
-def dataset_dir(out: str | Path, task: str, collect_overrides: dict | None = None) -> Path:
+def expert_for(preset: Preset, task: str) -> str:
+    """The expert kind that records ``task``'s demonstrations under ``preset``."""
+    if preset.expert != "auto":
+        return preset.expert
+    from sata.envs import task_class
+
+    return "observed" if "observed" in task_class(task).expert_kinds else "privileged"
+
+
+def dataset_dir(out: str | Path, task: str, collect_overrides: dict | None = None, expert: str = "privileged",
+                privileged_state: bool = False) -> Path:  # fmt: skip
+    """``<out>/data/<task>``, tagged with the expert (when not the privileged one), the privileged state and
+    the env overrides, so that differently recorded demonstrations never share a folder."""
+    tags = [f"expert={expert}"] if expert != "privileged" else []
+    tags += ["state"] if privileged_state else []
+    if tags:
+        task = f"{task}+{'+'.join(tags)}"
     if not collect_overrides:
         return Path(out) / "data" / task
     tag = "_".join(f"{k}={'x'.join(f'{v:g}' for v in v) if isinstance(v, list | tuple) else v}"
@@ -191,7 +217,7 @@ def dataset_dir(out: str | Path, task: str, collect_overrides: dict | None = Non
 
 
 def ensure_dataset(task: str, demos: int, root: Path, env_overrides: dict | None = None,
-                   progress: bool = True) -> dict:  # fmt: skip
+                   progress: bool = True, expert: str = "privileged") -> dict:  # fmt: skip
     """Collects (or resumes, or reuses) ``demos`` demonstrations; returns the episodes and frames to train on
     (the first ``demos`` episodes when the folder holds more)."""
     from sata.data.collect import collect, load_collection_metadata
@@ -200,15 +226,16 @@ def ensure_dataset(task: str, demos: int, root: Path, env_overrides: dict | None
     if (root / "meta/sata.json").exists():
         have = load_collection_metadata(root)["episodes"]
         if len(have) < demos:
-            collect(task, demos, root, env_overrides=env_overrides, progress=progress, commit_every=5)
+            collect(task, demos, root, env_overrides=env_overrides, progress=progress, commit_every=5, expert=expert)
     else:
-        collect(task, demos, root, env_overrides=env_overrides, progress=progress, commit_every=5)
+        collect(task, demos, root, env_overrides=env_overrides, progress=progress, commit_every=5, expert=expert)
     meta = load_collection_metadata(root)
     episodes = meta["episodes"][:demos]
     return {
         "root": str(root.resolve()),
         "repo_id": meta["repo_id"],
         "episodes": [e["episode_index"] for e in episodes],
+        "expert": expert,
         "all_episodes": len(meta["episodes"]) == len(episodes),
         "frames": sum(e["frames"] for e in episodes),
     }
@@ -232,7 +259,7 @@ def git_commit() -> str | None:
 TRAIN_KEYS = ("format", "experiment", "preset", "task", "method", "seed", "size", "demos", "epochs", "steps",
               "batch_size", "lr", "device", "dataset", "collect_env_overrides", "policy_overrides")  # fmt: skip
 """Keys whose change invalidates the training (the run must be redone)."""
-EVAL_KEYS = ("eval_episodes", "eval_env_overrides", "eval_source_env_overrides", "n_videos")
+EVAL_KEYS = ("eval_episodes", "eval_env_overrides", "eval_source_env_overrides", "n_videos", "inference")
 """Keys whose change only invalidates the evaluation."""
 
 
@@ -280,14 +307,16 @@ def resolve_config(
         "lr": lr,
         "optimizer": "adam",
         "device": device,
-        "dataset": {k: data[k] for k in ("root", "repo_id", "episodes", "frames")},
+        "dataset": {k: data[k] for k in ("root", "repo_id", "episodes", "frames", "expert") if k in data},
         "collect_env_overrides": collect_env_overrides or {},
         "policy_overrides": policy_overrides or {},
         "eval_episodes": eval_episodes,
         "eval_env_overrides": eval_env_overrides or {},
         "eval_source_env_overrides": eval_source_env_overrides,
         "n_videos": n_videos,
+        "inference": dict(preset.inference),
         "checkpoints": preset.checkpoints,
+        "keep_checkpoints": preset.keep_checkpoints,
         "git_commit": git_commit(),
     }
 
@@ -445,7 +474,8 @@ def train_run(rdir: Path, config: dict, on_step: Callable[[int], None] | None = 
     have = last_checkpoint(train_dir)
     if not have or have[1] < steps:
         raise RuntimeError(f"lerobot-train finished without a checkpoint at step {steps}; see {log_path}")
-    _prune_checkpoints(train_dir)
+    if not config.get("keep_checkpoints"):
+        _prune_checkpoints(train_dir)
     return {"step": have[1], "wall_s": time.perf_counter() - t0, "resumed": start > 0,
             "trained_steps": steps - start}  # fmt: skip
 
@@ -610,14 +640,16 @@ def _run_benchmark(out, preset, *, tasks, methods, seeds, demos, epochs, steps, 
             needed.append(k)
     for i, (task, ov) in enumerate(needed):
         overrides = json.loads(ov)
-        root = dataset_dir(out, task, overrides)
+        expert = expert_for(p, task)
+        collect_overrides = {**(overrides or {}), **({"privileged_state": True} if p.privileged_state else {})}
+        root = dataset_dir(out, task, overrides, expert, p.privileged_state)
         prog.remaining_s = remaining(0, len(needed) - i)
         prog.say(f"demonstrations: {demos} of {task} into {root}" + (f" (env {overrides})" if overrides else ""))
         t0 = time.perf_counter()
         from sata.data.collect import load_collection_metadata
 
         before = len(load_collection_metadata(root)["episodes"]) if (root / "meta/sata.json").exists() else 0
-        datasets[(task, ov)] = ensure_dataset(task, demos, root, overrides)
+        datasets[(task, ov)] = ensure_dataset(task, demos, root, collect_overrides or None, expert=expert)
         if demos > before:
             est.note("demo", (time.perf_counter() - t0) / (demos - before))
         prog.say(f"demonstrations ready: {len(datasets[(task, ov)]['episodes'])} episodes, "
@@ -681,7 +713,7 @@ def _run_benchmark(out, preset, *, tasks, methods, seeds, demos, epochs, steps, 
             t0 = time.perf_counter()
             result = evaluate(model, spec.task, eval_episodes, workers=eval_workers, device=device,
                               video_dir=rdir / "videos" if n_videos else None, n_videos=n_videos,
-                              env_overrides=overrides or None)  # fmt: skip
+                              env_overrides=overrides or None, inference=config["inference"] or None)  # fmt: skip
             result.update({"key": spec.key, "experiment": spec.experiment, "method": spec.method,
                            "seed": spec.seed, "train_step": step, "region": name[:-5]})  # fmt: skip
             est.note("eval", (time.perf_counter() - t0) / max(1, eval_episodes))

@@ -138,6 +138,11 @@ class SataConfig(PreTrainedConfig):
     # Backbones (camera and tactile CNNs) in channels_last memory format: oneDNN's preferred layout on CPU.
     channels_last: bool = False
 
+    # Training-time random shift of camera images (DrQ): replicate-pad by this many pixels, crop back at a random
+    # offset per sample. None: 4 for the cpu size (small images, networks from scratch), 0 for paper. Tactile
+    # images are never shifted (their pixels are sensor coordinates).
+    camera_shift_px: int | None = None
+
     # ---- chunks and inference
     chunk_size: int | None = None
     n_action_steps: int | None = None
@@ -178,6 +183,10 @@ class SataConfig(PreTrainedConfig):
                               ("use_cameras", True), ("use_environment_state", False)):  # fmt: skip
             if getattr(self, name) is None:
                 setattr(self, name, default)
+        if self.camera_shift_px is None:
+            self.camera_shift_px = 4 if self.size == "cpu" else 0
+        if self.camera_shift_px < 0:
+            raise ValueError(f"camera_shift_px={self.camera_shift_px}: expected >= 0")
         _choose("tactile_mode", self.tactile_mode, TACTILE_MODES)
         _choose("pose_usage", self.pose_usage, POSE_USAGES)
         _choose("pose_encoding", self.pose_encoding, POSE_ENCODINGS)

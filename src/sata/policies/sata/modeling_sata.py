@@ -328,6 +328,26 @@ class SataModel(nn.Module):
 
 
 # --------------------------------------------------------------------------------------------------
+# Augmentation
+
+
+def random_shift(images: Tensor, pad: int, generator: torch.Generator | None = None) -> Tensor:
+    """DrQ's random shift: (B, C, H, W) replicate-padded by ``pad`` pixels, then cropped back to (H, W) at a
+    random integer offset in [0, 2 pad] per sample (so each image moves by up to ``pad`` pixels)."""
+    if pad == 0:
+        return images
+    B, C, H, W = images.shape
+    padded = F.pad(images, (pad, pad, pad, pad), mode="replicate")  # (B, C, H + 2p, W + 2p)
+    dy = torch.randint(0, 2 * pad + 1, (B,), generator=generator, device=images.device)
+    dx = torch.randint(0, 2 * pad + 1, (B,), generator=generator, device=images.device)
+    rows = (dy[:, None] + torch.arange(H, device=images.device))[:, None, :, None]  # (B, 1, H, 1)
+    cols = (dx[:, None] + torch.arange(W, device=images.device))[:, None, None, :]  # (B, 1, 1, W)
+    b = torch.arange(B, device=images.device)[:, None, None, None]
+    c = torch.arange(C, device=images.device)[None, :, None, None]
+    return padded[b, c, rows, cols]  # (B, C, H, W)
+
+
+# --------------------------------------------------------------------------------------------------
 # The LeRobot policy
 
 
@@ -394,6 +414,11 @@ class SataPolicy(PreTrainedPolicy):
 
     def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict]:
         self._check(batch, training=True)
+        if self.training and self.config.camera_shift_px:  # a new dict: the caller's batch is not mutated
+            batch = {
+                **batch,
+                **{k: random_shift(batch[k], self.config.camera_shift_px) for k in self.model.camera_keys},
+            }
         actions_hat, (mu, log_var) = self.model(batch)
         abs_err = F.l1_loss(batch[ACTION], actions_hat, reduction="none")  # (B, chunk, A)
         valid = (
