@@ -271,3 +271,28 @@ def test_random_shift_moves_each_image_by_an_integer_offset_within_the_pad():
     assert policy.config.camera_shift_px == 4
     obs = observation(make_batch(policy.config, seed=2, training=False))
     torch.testing.assert_close(policy.predict_action_chunk(obs), policy.predict_action_chunk(obs), rtol=0, atol=0)
+
+
+def test_action_residual_predicts_offsets_from_the_state_for_moving_joints_only():
+    """With the action head zeroed, a residual policy predicts 'stay where you are' for every joint that moves
+    in the data ((state - mean) / std in the action's normalised units) and the mean for a joint that never
+    moves (hand-computed from the stats)."""
+    from policy_fixtures import J, features
+
+    g = torch.Generator().manual_seed(0)
+    mean, std = torch.rand(J, generator=g), 0.05 + torch.rand(J, generator=g)
+    std[3] = 0.0  # a joint held at a constant target
+    stats = {"action": {"mean": mean, "std": std, "min": mean - 2 * std, "max": mean + 2 * std},
+             "observation.state": {"mean": torch.zeros(J), "std": torch.ones(J)}}  # fmt: skip
+    config = make_config("vision_only", action_residual=True, input_features=features())
+    torch.manual_seed(0)
+    policy = SataPolicy(config, dataset_stats=stats)
+    with torch.no_grad():
+        policy.model.action_head.weight.zero_()
+        policy.model.action_head.bias.zero_()
+    obs = observation(make_batch(config, seed=3, training=False))
+    chunk = policy.predict_action_chunk(obs)  # (B, chunk, J), normalised units
+    expected = (obs["observation.state"] - mean) / std.clamp_min(1e-3)
+    expected[:, 3] = 0.0
+    torch.testing.assert_close(chunk, expected[:, None, :].expand_as(chunk))
+    assert policy.model.residual_mask[3] == 0 and policy.model.residual_mask.sum() == J - 1

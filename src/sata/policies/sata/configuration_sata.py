@@ -143,6 +143,12 @@ class SataConfig(PreTrainedConfig):
     # images are never shifted (their pixels are sensor coordinates).
     camera_shift_px: int | None = None
 
+    # Predict the action chunk as an offset from the current joint state (for the joints that move in the
+    # demonstrations): actions = state + network output, in the action's normalised units. The targets of a
+    # position-controlled hand are the state plus a small lead (and, in contact, the servo's deflection), so
+    # the network learns the small part; absolute targets make it reproduce the state through its own layers.
+    action_residual: bool = False
+
     # ---- chunks and inference
     chunk_size: int | None = None
     n_action_steps: int | None = None

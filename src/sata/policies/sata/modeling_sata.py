@@ -179,6 +179,15 @@ class SataModel(nn.Module):
         # State statistics of the dataset (saved with the weights); the pipeline leaves the state raw for FK.
         self.register_buffer("state_mean", torch.zeros(J) if state_mean is None else state_mean.float().clone())
         self.register_buffer("state_std", torch.ones(J) if state_std is None else state_std.float().clone())
+        if config.action_residual:
+            if A != J:
+                raise ValueError(f"action_residual needs actions in the state's joint order; action width {A}, "
+                                 f"state width {J}")  # fmt: skip
+            # The action normalisation (the pipeline's, std floored: processor_sata.floor_std), so that the state
+            # can be put in the action's normalised units; and which joints move in the demonstrations.
+            self.register_buffer("action_mean", torch.zeros(A))
+            self.register_buffer("action_std", torch.ones(A))
+            self.register_buffer("residual_mask", torch.zeros(A))
 
         self.kinematics = make_kinematics(config) if config.pose_usage != "none" else None
         pose_dim = pose_feature_dim(config.pose_rotation)
@@ -324,6 +333,9 @@ class SataModel(nn.Module):
             queries, memory, encoder_pos_embed=pos_embed, decoder_pos_embed=self.decoder_pos_embed.weight.unsqueeze(1)
         )  # (chunk, B, D)
         actions = self.action_head(out.transpose(0, 1))  # (B, chunk, A)
+        if cfg.action_residual:  # the chunk as an offset from the current joint state (normalised action units)
+            state_in_action_units = (state - self.action_mean) / self.action_std  # (B, A)
+            actions = actions + (state_in_action_units * self.residual_mask)[:, None, :]  # (B, chunk, A)
         return actions, (mu, log_var)
 
 
@@ -367,6 +379,17 @@ class SataPolicy(PreTrainedPolicy):
             mean = torch.as_tensor(dataset_stats[OBS_STATE]["mean"], dtype=torch.float32)
             std = torch.as_tensor(dataset_stats[OBS_STATE]["std"], dtype=torch.float32)
         self.model = SataModel(config, mean, std)
+        if config.action_residual and dataset_stats and ACTION in dataset_stats:
+            from sata.policies.sata.processor_sata import floor_std
+
+            floored = floor_std({ACTION: dataset_stats[ACTION]}, config.normalization_std_floor)[ACTION]
+            raw_std = torch.as_tensor(dataset_stats[ACTION]["std"], dtype=torch.float32)
+            self.model.action_mean.copy_(torch.as_tensor(floored["mean"], dtype=torch.float32))
+            self.model.action_std.copy_(torch.as_tensor(floored["std"], dtype=torch.float32))
+            # Joints that move (std above 10x the floor) are predicted as offsets from their current value; a
+            # joint held at a constant target keeps the absolute prediction (its offset would be its deflection
+            # divided by a floored std: a large number to cancel).
+            self.model.residual_mask.copy_((raw_std > 10 * config.normalization_std_floor).float())
         if config.temporal_ensemble_coeff is not None:
             self.temporal_ensembler = ACTTemporalEnsembler(config.temporal_ensemble_coeff, config.chunk_size)
         self.reset()
