@@ -155,6 +155,22 @@ def _bench_arguments(p: argparse.ArgumentParser) -> None:
     pol.add_argument("--repeats", type=int, default=5, help="timed training steps per method")
     pol.add_argument("--no-act", action="store_true", help="skip the comparison with stock LeRobot ACT")
 
+    tr = sub.add_parser("train", help="end-to-end lerobot-train throughput (data loading included): the cpu-preset "
+                        "methods, today's configuration (baseline) and stock LeRobot ACT at equal size")  # fmt: skip
+    tr.add_argument("--json", help="write the results here (atomically)")
+    tr.add_argument("--dataset", help="a recorded dataset folder; default: a small card_slide dataset collected "
+                    "into ~/.cache/sata/bench_train (reused)")  # fmt: skip
+    tr.add_argument("--episodes", type=int, default=20, help="episodes of the default dataset")
+    tr.add_argument("--steps", type=int, default=40, help="lerobot-train steps per row (warm-up included)")
+    tr.add_argument("--warmup", type=int, default=10, help="first steps of each row left out of the timing")
+    tr.add_argument("--batch-size", type=int, default=64)
+    tr.add_argument("--methods", nargs="+", default=None, help="default: sata tactile_flat vision_only")
+    tr.add_argument("--threads", type=int, default=1, help="torch threads of each lerobot-train process")
+    tr.add_argument("--num-workers", type=int, default=1, help="DataLoader workers of the method rows")
+    tr.add_argument("--no-baseline", action="store_true", help="skip the baseline row")
+    tr.add_argument("--no-act", action="store_true", help="skip the ResNet18 rows (ours and stock LeRobot ACT)")
+    tr.add_argument("--out", help="folder for the runs' logs (default: a temporary folder)")
+
 
 def _run_bench(args: argparse.Namespace) -> int:
     if args.bench == "kinematics":
@@ -191,6 +207,23 @@ def _run_bench(args: argparse.Namespace) -> int:
         result = policy.run(args.preset, args.methods or list(METHODS), args.batch_size, args.device, args.repeats,
                             not args.no_act)  # fmt: skip
         print(policy.format_table(result))
+        if args.json:
+            from sata.utils.io import atomic_write_json
+
+            print(f"wrote {atomic_write_json(args.json, result)}")
+        return 0
+    if args.bench == "train":
+        from sata.bench import train
+        from sata.policies.sata import METHODS
+
+        for m in args.methods or []:
+            if m not in METHODS:
+                print(f"unknown method {m!r}; known: {', '.join(METHODS)}", file=sys.stderr)
+                return 2
+        result = train.run(args.dataset, args.methods or list(train.DEFAULT_METHODS), args.steps, args.warmup,
+                           args.batch_size, args.threads, args.num_workers, not args.no_baseline, not args.no_act,
+                           args.out, args.episodes)  # fmt: skip
+        print(train.format_table(result))
         if args.json:
             from sata.utils.io import atomic_write_json
 

@@ -122,10 +122,10 @@ class SataConfig(PreTrainedConfig):
     kl_weight: float = 10.0
 
     # ---- execution (speed only; none of these changes the parameters or what a checkpoint contains)
-    # Run the forward pass under bfloat16 autocast on the CPU (training and inference; the loss, the state
-    # normalisation and the outputs stay float32). "auto": where the CPU has native bf16 (avx512_bf16 or AMX,
-    # see modeling_sata.cpu_has_native_bf16); "on" / "off" force it. Ignored on other devices.
-    cpu_bf16: str = "off"
+    # Compute dtype of the forward pass on the CPU (training and inference): "float32", or "bfloat16" (autocast;
+    # the loss, the state normalisation and the outputs stay float32), or "auto": bfloat16 where the CPU has it
+    # natively (avx512_bf16 or AMX, see modeling_sata.cpu_has_native_bf16), else float32. Ignored on other devices.
+    cpu_dtype: str = "float32"
     # Backbones (camera and tactile CNNs) in channels_last memory format: oneDNN's preferred layout on CPU.
     channels_last: bool = False
 
@@ -175,7 +175,7 @@ class SataConfig(PreTrainedConfig):
         _choose("backbone", self.backbone, BACKBONES)
         _choose("tactile_backbone", self.tactile_backbone, BACKBONES)
         _choose("pose_rotation", self.pose_rotation, ("rotvec", "rot6d"))
-        _choose("cpu_bf16", self.cpu_bf16, ("auto", "on", "off"))
+        _choose("cpu_dtype", self.cpu_dtype, ("float32", "bfloat16", "auto"))
         if self.camera_pool < 0:
             raise ValueError(f"camera_pool={self.camera_pool}: expected 0 (no pooling) or a positive side")
         if self.tactile_mode == "none" and self.pose_usage != "none":

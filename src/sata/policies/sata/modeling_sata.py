@@ -84,10 +84,10 @@ def cpu_has_native_bf16() -> bool:
 
 
 def use_cpu_bf16(config: SataConfig, device: torch.device) -> bool:
-    """``config.cpu_bf16`` resolved for a tensor on ``device``: bf16 autocast only on the CPU."""
-    if device.type != "cpu" or config.cpu_bf16 == "off":
+    """``config.cpu_dtype`` resolved for a tensor on ``device``: bf16 autocast only on the CPU."""
+    if device.type != "cpu" or config.cpu_dtype == "float32":
         return False
-    return config.cpu_bf16 == "on" or cpu_has_native_bf16()
+    return config.cpu_dtype == "bfloat16" or cpu_has_native_bf16()
 
 
 def make_backbone(name: str, in_channels: int, cnn_width: int, pretrained: str | None) -> tuple[nn.Module, int]:
@@ -204,6 +204,7 @@ class SataModel(nn.Module):
             )
             self.camera_proj = nn.Conv2d(cam_channels, D, kernel_size=1)
             self.camera_pos_2d = ACTSinusoidalPositionEmbedding2d(D // 2)
+            self._sine_pos_cache: dict[tuple, Tensor] = {}  # (h, w, device) -> (1, D, h, w); not saved
             self.camera_embed = nn.Embedding(len(self.camera_keys), D)
 
         # Tactile: one token per sensor, always present, with a learned identity embedding per sensor.
@@ -267,6 +268,17 @@ class SataModel(nn.Module):
             fmap = F.adaptive_avg_pool2d(fmap, pool)
         return self.camera_proj(fmap).contiguous()  # (B, D, h', w')
 
+    def _camera_sine_pos(self, fmap: Tensor) -> Tensor:
+        """ACT's 2D sine position embedding (1, D, h, w) of a feature map's grid. It depends only on (h, w), so
+        it is computed once per grid size and device (the same float32 values as calling it every time)."""
+        key = (fmap.shape[-2], fmap.shape[-1], fmap.device)
+        pos = self._sine_pos_cache.get(key)
+        if pos is None:
+            with torch.no_grad():
+                pos = self.camera_pos_2d(fmap[:1].detach())
+            self._sine_pos_cache[key] = pos
+        return pos
+
     def _forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, tuple[Tensor, Tensor] | tuple[None, None]]:
         cfg = self.config
         state = batch[OBS_STATE]  # (B, J) raw
@@ -304,7 +316,7 @@ class SataModel(nn.Module):
         pos += [self.token_pos_1d.weight[:1, None], self.token_pos_1d.weight[1:, None]]
         for i, key in enumerate(self.camera_keys):
             fmap = self._camera_features(batch[key])  # (B, D, h, w)
-            cam_pos = self.camera_pos_2d(fmap) + self.camera_embed.weight[i][None, :, None, None]  # (1, D, h, w)
+            cam_pos = self._camera_sine_pos(fmap) + self.camera_embed.weight[i][None, :, None, None]  # (1, D, h, w)
             tokens.append(fmap.flatten(2).permute(2, 0, 1))  # (h*w, B, D)
             pos.append(cam_pos.flatten(2).permute(2, 0, 1))  # (h*w, 1, D)
         if tactile is not None:

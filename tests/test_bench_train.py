@@ -1,0 +1,39 @@
+"""Smoke test of ``sata bench train``: a tiny dataset, three lerobot-train steps per row, every kind of row
+(baseline, a method, our ResNet18 vision_only and stock LeRobot ACT). Checks the JSON's shape and that the
+figures are positive; it asserts no timings."""
+
+from __future__ import annotations
+
+import json
+
+from sata import cli
+from sata.bench import train
+
+
+def test_parse_steps():
+    log = ("Training:  33%|x| 1/3 INFO 2026-12-15 00:27:26 ot_train.py:641 step:1 smpl:8 ep:0 epch:0.00 "
+           "loss:83.647 grdn:569.729 lr:1.0e-05 updt_s:0.867 data_s:0.025 smp/s:9 l1_loss:2.571\n"
+           "INFO ot_train.py:641 step:2K smpl:16K ep:0 epch:0.00 loss:85.415 updt_s:0.390 data_s:0.008 "
+           "smp/s:20\n")  # fmt: skip
+    assert train.parse_steps(log) == [(0.867, 0.025), (0.390, 0.008)]
+
+
+def test_bench_train_smoke(tmp_path, capsys):
+    from sata.data.collect import collect
+
+    root = collect("card_slide", 1, tmp_path / "data", progress=False)
+    out = tmp_path / "bench.json"
+    rc = cli.main(["bench", "train", "--dataset", str(root), "--steps", "3", "--warmup", "1", "--batch-size", "2",
+                   "--methods", "sata", "--out", str(tmp_path / "runs"), "--json", str(out)])  # fmt: skip
+    assert rc == 0
+    result = json.loads(out.read_text())
+    names = [r["method"] for r in result["rows"]]
+    assert names == ["baseline", "sata", "vision_only[resnet18]", "lerobot_act[resnet18]"]
+    for r in result["rows"]:
+        assert r["timed_steps"] == 2
+        for key in ("samples_per_s", "ms_per_step", "update_ms", "infer_ms", "ensemble_ms"):
+            assert r[key] > 0, (r["method"], key)
+        assert r["data_ms"] >= 0
+    assert set(result["ratios"]) == {"sata_over_baseline_samples_per_s", "vision_only_over_act_ms_per_step"}
+    assert "--policy.type=act" in result["rows"][3]["command"] and "--num_workers=0" in result["rows"][0]["command"]
+    assert "samples/s" in capsys.readouterr().out
