@@ -106,3 +106,19 @@ def test_training_with_cache_and_workers_gives_the_same_weights(tmp_path, method
     assert weights[0].keys() == weights[1].keys()
     for k in weights[0]:
         assert torch.equal(weights[0][k], weights[1][k]), k
+
+
+def test_cpu_dtype_auto_means_bf16_training_of_resnets_only(monkeypatch):
+    from sata.policies.sata import modeling_sata
+
+    cnn, resnet = make_policy("sata").config, make_policy("vision_only", backbone="resnet18").config
+    assert cnn.cpu_dtype == resnet.cpu_dtype == "auto" and cnn.camera_pool == 4
+    cpu, cuda = torch.device("cpu"), torch.device("cuda")
+    for native in (True, False):
+        monkeypatch.setattr(modeling_sata, "cpu_has_native_bf16", lambda native=native: native)
+        assert modeling_sata.use_cpu_bf16(resnet, cpu, training=True) is native
+        assert not modeling_sata.use_cpu_bf16(resnet, cpu, training=False)  # batch-1 inference: float32
+        assert not modeling_sata.use_cpu_bf16(cnn, cpu, training=True)
+        assert not modeling_sata.use_cpu_bf16(resnet, cuda, training=True)
+    forced = make_policy("sata", cpu_dtype="bfloat16").config
+    assert modeling_sata.use_cpu_bf16(forced, cpu, training=False)

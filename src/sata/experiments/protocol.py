@@ -328,7 +328,10 @@ def train_command(config: dict, out_dir: Path) -> list[str]:
         f"--seed={config['seed']}",
         f"--steps={steps}",
         f"--batch_size={config['batch_size']}",
-        "--num_workers=0",
+        # One DataLoader worker (LeRobot spawns it; it shares the frame cache of sata.data.cache) overlaps data
+        # loading with the update; it costs a few seconds to start, so short runs load in the main process.
+        # Either way the samples, and so the trained weights, are the same (tests/test_speed_options.py).
+        f"--num_workers={1 if steps >= 100 else 0}",
         "--wandb.enable=false",
         f"--save_freq={save_freq}",
         f"--log_freq={log_freq}",

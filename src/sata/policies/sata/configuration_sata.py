@@ -42,7 +42,7 @@ SIZES: dict[str, dict[str, object]] = {
     # Small enough to train on two CPU cores: a narrow CNN, width 64, 2 encoder and 2 decoder layers.
     "cpu": {"backbone": "cnn", "tactile_backbone": "cnn", "dim_model": 64, "n_heads": 4, "dim_feedforward": 256,
             "n_encoder_layers": 2, "n_decoder_layers": 2, "n_vae_encoder_layers": 2, "chunk_size": 20,
-            "n_action_steps": 10, "cnn_width": 32, "camera_pool": 0},
+            "n_action_steps": 10, "cnn_width": 32, "camera_pool": 4},
 }  # fmt: skip
 
 TACTILE_MODES = ("none", "tokens")
@@ -122,10 +122,13 @@ class SataConfig(PreTrainedConfig):
     kl_weight: float = 10.0
 
     # ---- execution (speed only; none of these changes the parameters or what a checkpoint contains)
-    # Compute dtype of the forward pass on the CPU (training and inference): "float32", or "bfloat16" (autocast;
-    # the loss, the state normalisation and the outputs stay float32), or "auto": bfloat16 where the CPU has it
-    # natively (avx512_bf16 or AMX, see modeling_sata.cpu_has_native_bf16), else float32. Ignored on other devices.
-    cpu_dtype: str = "float32"
+    # Compute dtype of the forward pass on the CPU: "float32"; "bfloat16" (autocast in training and inference; the
+    # loss, the state normalisation and the outputs stay float32); or "auto": bfloat16 autocast in training
+    # where the camera backbone is a ResNet and the CPU has native bf16 (avx512_bf16 or AMX, see
+    # modeling_sata.cpu_has_native_bf16), float32 otherwise. Measured (docs/benchmarks.md): a ResNet18 training
+    # step at batch 64 takes about 0.7x the float32 time, but the narrow CNN's takes 1.2x (the casts cost more
+    # than its small convolutions gain) and single-observation inference 1.5x. Ignored on other devices.
+    cpu_dtype: str = "auto"
     # Backbones (camera and tactile CNNs) in channels_last memory format: oneDNN's preferred layout on CPU.
     channels_last: bool = False
 

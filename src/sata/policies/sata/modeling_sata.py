@@ -83,11 +83,15 @@ def cpu_has_native_bf16() -> bool:
         return False
 
 
-def use_cpu_bf16(config: SataConfig, device: torch.device) -> bool:
-    """``config.cpu_dtype`` resolved for a tensor on ``device``: bf16 autocast only on the CPU."""
+def use_cpu_bf16(config: SataConfig, device: torch.device, training: bool) -> bool:
+    """``config.cpu_dtype`` resolved for a forward pass on ``device``: bf16 autocast only on the CPU. "auto"
+    means bf16 for training a ResNet camera backbone on a CPU with native bf16, float32 otherwise (see the
+    config field for the measurements behind it)."""
     if device.type != "cpu" or config.cpu_dtype == "float32":
         return False
-    return config.cpu_dtype == "bfloat16" or cpu_has_native_bf16()
+    if config.cpu_dtype == "bfloat16":
+        return True
+    return training and config.backbone.startswith("resnet") and cpu_has_native_bf16()
 
 
 def make_backbone(name: str, in_channels: int, cnn_width: int, pretrained: str | None) -> tuple[nn.Module, int]:
@@ -249,7 +253,7 @@ class SataModel(nn.Module):
 
     def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, tuple[Tensor, Tensor] | tuple[None, None]]:
         state = batch[OBS_STATE]
-        if not use_cpu_bf16(self.config, state.device):
+        if not use_cpu_bf16(self.config, state.device, self.training):
             return self._forward(batch)
         with torch.autocast("cpu", dtype=torch.bfloat16):
             actions, (mu, log_var) = self._forward(batch)
