@@ -28,12 +28,14 @@ def test_bench_train_smoke(tmp_path, capsys):
     assert rc == 0
     result = json.loads(out.read_text())
     names = [r["method"] for r in result["rows"]]
-    assert names == ["baseline", "sata", "vision_only[resnet18]", "lerobot_act[resnet18]"]
+    assert names == ["baseline", "sata", "vision_only[resnet18]", "lerobot_act[resnet18]", "lerobot_act[resnet18,bf16]"]
     for r in result["rows"]:
         assert r["timed_steps"] == 2
         for key in ("samples_per_s", "ms_per_step", "update_ms", "infer_ms", "ensemble_ms"):
             assert r[key] > 0, (r["method"], key)
         assert r["data_ms"] >= 0
-    assert set(result["ratios"]) == {"sata_over_baseline_samples_per_s", "vision_only_over_act_ms_per_step"}
+    assert set(result["ratios"]) == {"sata_over_baseline_samples_per_s", "vision_only_over_act_ms_per_step",
+                                     "vision_only_over_act_bf16_ms_per_step"}  # fmt: skip
     assert "--policy.type=act" in result["rows"][3]["command"] and "--num_workers=0" in result["rows"][0]["command"]
+    assert "--policy.use_amp=true" in result["rows"][4]["command"]
     assert "samples/s" in capsys.readouterr().out

@@ -168,7 +168,8 @@ def _bench_arguments(p: argparse.ArgumentParser) -> None:
     tr.add_argument("--threads", type=int, default=1, help="torch threads of each lerobot-train process")
     tr.add_argument("--num-workers", type=int, default=1, help="DataLoader workers of the method rows")
     tr.add_argument("--no-baseline", action="store_true", help="skip the baseline row")
-    tr.add_argument("--no-act", action="store_true", help="skip the ResNet18 rows (ours and stock LeRobot ACT)")
+    tr.add_argument("--no-act", action="store_true",
+                    help="skip the ResNet18 rows (ours; stock ACT in float32 and with --policy.use_amp)")  # fmt: skip
     tr.add_argument("--out", help="folder for the runs' logs (default: a temporary folder)")
 
 

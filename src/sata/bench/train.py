@@ -19,7 +19,10 @@ Rows:
   ``--num_workers`` workers.
 - ``vision_only[resnet18]`` and ``lerobot_act[resnet18]``: our ``vision_only`` with ACT's ResNet18 backbone and
   LeRobot's ACT (``--policy.type=act --policy.pretrained_backbone_weights=null``) at the same width, layers,
-  chunk and cameras (ACT is given only the two cameras as inputs, ``--policy.input_features``), same data path.
+  chunk and cameras (ACT is given only the two cameras as inputs, ``--policy.input_features``), same data path
+  and workers. Ours trains under bf16 autocast where the CPU has native bf16 (``cpu_dtype=auto``); stock ACT
+  trains in float32 by default, so ``lerobot_act[resnet18,bf16]`` is ACT with LeRobot's own mixed precision
+  (``--policy.use_amp=true``: Accelerate's bf16 autocast on the CPU), for the comparison at equal precision.
 
 Inference (``infer_ms``): ``predict_action_chunk`` on one observation of the dataset's shapes, in this process,
 median of 50 calls; ``ensemble_ms``: ``select_action`` with temporal ensembling (coefficient 0.01, a query
@@ -89,6 +92,7 @@ def _camera_features(root: Path) -> tuple[dict, dict, str]:
 
 
 def _row_command(kind: str, method: str, common: list[str], act_inputs: str, workers: int) -> tuple[list[str], dict]:
+    # kind: "baseline", "method", "resnet18" (our vision_only with ResNet18), "act" or "act_bf16" (stock ACT)
     """The lerobot-train command line and extra environment of one row."""
     if kind == "baseline":
         from sata.experiments.protocol import lerobot_train_executable
@@ -96,8 +100,9 @@ def _row_command(kind: str, method: str, common: list[str], act_inputs: str, wor
         cmd = [*lerobot_train_executable(), "--policy.type=sata", "--policy.method=sata", "--policy.size=cpu",
                *[f"--policy.{k}={v}" for k, v in BASELINE_POLICY.items()], "--num_workers=0"]  # fmt: skip
         return cmd + common, dict(BASELINE_ENV)
-    if kind == "act":
-        cmd = [*_lerobot_train(), "--policy.type=act", "--policy.pretrained_backbone_weights=null",
+    if kind in ("act", "act_bf16"):
+        amp = ["--policy.use_amp=true"] if kind == "act_bf16" else []
+        cmd = [*_lerobot_train(), "--policy.type=act", "--policy.pretrained_backbone_weights=null", *amp,
                *[f"--policy.{k}={v}" for k, v in ACT_EQUAL_SIZE.items()],
                f"--policy.input_features={act_inputs}"]  # fmt: skip
     else:
@@ -156,7 +161,7 @@ def _inference(name: str, inputs: dict, outputs: dict, threads: int) -> dict:
         for key, coeff in (("infer_ms", None), ("ensemble_ms", 0.01)):
             torch.manual_seed(0)
             extra = {} if coeff is None else {"temporal_ensemble_coeff": coeff, "n_action_steps": 1}
-            if name == "lerobot_act[resnet18]":
+            if name.startswith("lerobot_act"):  # inference in float32 for both ACT rows (as sata's "auto")
                 from lerobot.policies.act.configuration_act import ACTConfig
                 from lerobot.policies.act.modeling_act import ACTPolicy
 
@@ -215,12 +220,13 @@ def run(
               "--wandb.enable=false", "--log_freq=1", "--save_checkpoint=false"]  # fmt: skip
     plan = ([("baseline", "baseline", "sata")] if baseline else []) + [(m, "method", m) for m in methods]
     if compare_act:
-        plan += [("vision_only[resnet18]", "resnet18", "vision_only"), ("lerobot_act[resnet18]", "act", "")]
+        plan += [("vision_only[resnet18]", "resnet18", "vision_only"), ("lerobot_act[resnet18]", "act", ""),
+                 ("lerobot_act[resnet18,bf16]", "act_bf16", "")]  # fmt: skip
     rows = []
     for name, kind, method in plan:
         cmd, env = _row_command(kind, method, common, act_inputs, num_workers)
         print_fn(f"  {name}: lerobot-train, {steps} steps at batch {batch_size} ...")
-        row = _train_row(name.replace("[", "_").replace("]", ""), cmd, env, out, threads, warmup, batch_size)
+        row = _train_row(re.sub(r"[^A-Za-z0-9_]+", "_", name).strip("_"), cmd, env, out, threads, warmup, batch_size)
         row["method"] = name
         row["command"] = " ".join(cmd)
         row.update(_inference(name, inputs, outputs, threads))
@@ -236,6 +242,9 @@ def run(
     if compare_act:
         ratios["vision_only_over_act_ms_per_step"] = (
             by["vision_only[resnet18]"]["ms_per_step"] / by["lerobot_act[resnet18]"]["ms_per_step"]
+        )
+        ratios["vision_only_over_act_bf16_ms_per_step"] = (
+            by["vision_only[resnet18]"]["ms_per_step"] / by["lerobot_act[resnet18,bf16]"]["ms_per_step"]
         )
     try:
         load = os.getloadavg()
