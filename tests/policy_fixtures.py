@@ -12,7 +12,7 @@ J = len(ROBOT_JOINTS)
 TACTILE_KEYS = [f"observation.images.tactile_{f}" for f in FINGERS]
 CAMERA = "observation.images.head"
 ENV_STATE = "observation.environment_state"
-E = 11  # the card_slide task's privileged state width
+E = 11 + J  # the card_slide task's privileged state width (its part, then the joint velocities)
 
 
 def features(camera_hw=(32, 32), tactile_hw=(16, 16)) -> dict[str, PolicyFeature]:

@@ -39,6 +39,12 @@ def test_privileged_state_is_mujocos_object_poses_in_the_base_frame(task):
     palm = np.eye(4)
     palm[:3, :3] = d.body("palm").xmat.reshape(3, 3)
     palm[:3, 3] = d.body("palm").xpos
+    n = env.privileged_dim
+    assert s.shape == (n + len(env.joint_names),)
+    # The joint velocities close it: MuJoCo's qvel of each robot joint, in ROBOT_JOINTS order.
+    qvel = [d.qvel[env.model.jnt_dofadr[env.model.joint(j).id]] for j in env.joint_names]
+    np.testing.assert_allclose(s[n:], qvel, rtol=1e-6, atol=1e-6)
+    assert np.abs(s[n:]).max() > 1e-3  # the arm is moving
     target = {"card_slide": "deck", "usb_insert": "port", "bulb_install": "socket"}[task]
     np.testing.assert_allclose(s[:9], _pose9_from_mujoco(d, target, T_base), atol=1e-5)
     if task == "card_slide":

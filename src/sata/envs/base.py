@@ -132,7 +132,8 @@ class SataEnv(gym.Env):
         for f in FINGERS:
             spaces[f"observation.images.tactile_{f}"] = gym.spaces.Box(0, 255, (R, C, 3), dtype=np.uint8)
         if config.privileged_state:
-            spaces[ENV_STATE_KEY] = gym.spaces.Box(-np.inf, np.inf, (self.privileged_dim,), dtype=np.float32)
+            dim = self.privileged_dim + len(ROBOT_JOINTS)  # the task's part, then the joint velocities
+            spaces[ENV_STATE_KEY] = gym.spaces.Box(-np.inf, np.inf, (dim,), dtype=np.float32)
         self.observation_space = gym.spaces.Dict(spaces)
         self.T_world_base = np.eye(4)
         self._step = 0
@@ -253,7 +254,10 @@ class SataEnv(gym.Env):
     def _observation(self) -> dict[str, np.ndarray]:
         obs = self.robot.observation(self.config.cameras)
         if self.config.privileged_state:
-            obs[ENV_STATE_KEY] = np.asarray(self.privileged_state(), dtype=np.float32)
+            # The full low-dimensional state: the task's hidden part, then the joint velocities (rad/s, m/s), which
+            # observation.state (positions only) lacks: without them a commanded target that leads a moving joint
+            # and one that holds a stopped joint look the same.
+            obs[ENV_STATE_KEY] = np.r_[self.privileged_state(), self.robot.qvel].astype(np.float32)
         return {k: obs[k] for k in self.observation_space}
 
     def render(self):

@@ -151,3 +151,36 @@ def format_ladder(rows: list[dict], task: str) -> str:
         cells = [cell([r for r in rows if r["rung"] == 2 and r["method"] == m and r["step"] == s]) for s in steps]
         lines.append(f"| {m} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
+
+
+def rows_from_folder(folder: str | Path) -> list[dict]:
+    """Ladder rows from a folder of ``sata eval`` results named ``<run label>/<setting>_step<N>.json`` (the
+    layout of ``docs/results/ladder_<task>/``): one row per file, rung 1 for the last step of a label, rung 2 for
+    the ``rung2_setting`` files at every step (``rung2.json`` in the folder names it; default ``ensemble``)."""
+    import re
+
+    folder = Path(folder)
+    meta = json.loads((folder / "rung2.json").read_text()) if (folder / "rung2.json").exists() else {}
+    rung2 = meta.get("setting", "ensemble")
+    found = []
+    for path in sorted(folder.glob("*/*_step*.json")):
+        m = re.fullmatch(r"(.+)_step(\d+)", path.stem)
+        if m and m[1] in INFERENCE:
+            found.append((path.parent.name, m[1], int(m[2]), json.loads(path.read_text())))
+    last = {}
+    for label, _, step, _ in found:
+        last[label] = max(last.get(label, 0), step)
+    rows = []
+    for label, setting, step, result in found:
+        base = {"key": label, "method": label, "setting": setting, "step": step, **_summary(result)}
+        if step == last[label]:
+            rows.append({**base, "rung": 1})
+        if setting == rung2:
+            rows.append({**base, "rung": 2})
+    return rows
+
+
+if __name__ == "__main__":  # python -m sata.experiments.ladder FOLDER TASK: the table of a results folder
+    import sys
+
+    print(format_ladder(rows_from_folder(sys.argv[1]), sys.argv[2] if len(sys.argv) > 2 else "card_slide"))

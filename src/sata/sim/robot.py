@@ -168,6 +168,11 @@ class SimRobot:
     def q(self) -> np.ndarray:
         return self.data.qpos[self._qadr].copy()
 
+    @property
+    def qvel(self) -> np.ndarray:
+        """Joint velocities (rad/s, m/s) in ``joint_names`` order."""
+        return self.data.qvel[self._vadr].copy()
+
     def reset(self, q: np.ndarray | None = None) -> None:
         mujoco.mj_resetData(self.model, self.data)
         q = np.zeros(len(self.joint_names)) if q is None else np.asarray(q, float)
