@@ -30,7 +30,7 @@ def test_bench_train_smoke(tmp_path, capsys):
     names = [r["method"] for r in result["rows"]]
     assert names == ["baseline", "sata", "vision_only[resnet18]", "lerobot_act[resnet18]", "lerobot_act[resnet18,bf16]"]
     for r in result["rows"]:
-        assert r["timed_steps"] == 2
+        assert r["timed_steps"] == 2 and len(r["wall_s"]) == 1
         for key in ("samples_per_s", "ms_per_step", "update_ms", "infer_ms", "ensemble_ms"):
             assert r[key] > 0, (r["method"], key)
         assert r["data_ms"] >= 0

@@ -167,6 +167,8 @@ def _bench_arguments(p: argparse.ArgumentParser) -> None:
     tr.add_argument("--methods", nargs="+", default=None, help="default: sata tactile_flat vision_only")
     tr.add_argument("--threads", type=int, default=1, help="torch threads of each lerobot-train process")
     tr.add_argument("--num-workers", type=int, default=1, help="DataLoader workers of the method rows")
+    tr.add_argument("--rounds", type=int, default=1, help="run every row this many times, round-robin, and pool "
+                    "the timed steps (steadier ratios on a shared machine)")  # fmt: skip
     tr.add_argument("--no-baseline", action="store_true", help="skip the baseline row")
     tr.add_argument("--no-act", action="store_true",
                     help="skip the ResNet18 rows (ours; stock ACT in float32 and with --policy.use_amp)")  # fmt: skip
@@ -223,7 +225,7 @@ def _run_bench(args: argparse.Namespace) -> int:
                 return 2
         result = train.run(args.dataset, args.methods or list(train.DEFAULT_METHODS), args.steps, args.warmup,
                            args.batch_size, args.threads, args.num_workers, not args.no_baseline, not args.no_act,
-                           args.out, args.episodes)  # fmt: skip
+                           args.out, args.episodes, args.rounds)  # fmt: skip
         print(train.format_table(result))
         if args.json:
             from sata.utils.io import atomic_write_json

@@ -7,7 +7,9 @@ timed: LeRobot's own per-step fields in its log, ``updt_s`` (forward, backward, 
 conversion and the preprocessor: normalisation), i.e. the whole loop body of a step. Startup (imports,
 dataset and cache, policy creation, spawning the DataLoader's workers) and the first ``warmup`` steps are
 excluded. ``ms_per_step`` is the mean of ``updt_s + data_s`` over the timed steps (its median beside it), and
-``samples_per_s`` is ``batch_size`` over that mean: the throughput a user gets.
+``samples_per_s`` is ``batch_size`` over that mean: the throughput a user gets. With ``rounds > 1`` every row is
+run that many times, round-robin (the order reversed every other round), and its timed steps are pooled: on a
+shared machine the load changes over minutes, and this spreads the change over all rows.
 
 Rows:
 
@@ -112,7 +114,9 @@ def _row_command(kind: str, method: str, common: list[str], act_inputs: str, wor
     return cmd + common + [f"--num_workers={workers}"], {}
 
 
-def _train_row(name, cmd, extra_env, out: Path, threads: int, warmup: int, batch_size: int) -> dict:
+def _train_row(name, cmd, extra_env, out: Path, threads: int, warmup: int) -> tuple[list[tuple[float, float]], float]:
+    """Runs one lerobot-train process; returns the (updt_s, data_s) of its steps after the warm-up, and its wall
+    time."""
     env = dict(os.environ)
     src = str(Path(__file__).resolve().parents[2])  # this checkout's src/, for the subprocess and its workers
     env["PYTHONPATH"] = os.pathsep.join([src, *filter(None, [env.get("PYTHONPATH")])])
@@ -130,18 +134,19 @@ def _train_row(name, cmd, extra_env, out: Path, threads: int, warmup: int, batch
     timed = steps[warmup:]
     if not timed:
         raise RuntimeError(f"{name}: {len(steps)} step lines in {log_path}, none after {warmup} warm-up steps")
+    return timed, wall
+
+
+def _summary(timed: list[tuple[float, float]], batch_size: int) -> dict:
     total = [u + d for u, d in timed]
     mean = statistics.fmean(total)
     return {
-        "method": name,
         "samples_per_s": batch_size / mean if mean > 0 else float("inf"),
         "ms_per_step": mean * 1e3,
         "ms_per_step_median": statistics.median(total) * 1e3,
         "update_ms": statistics.fmean(u for u, _ in timed) * 1e3,
         "data_ms": statistics.fmean(d for _, d in timed) * 1e3,
         "timed_steps": len(timed),
-        "wall_s": wall,
-        "log": str(log_path),
     }
 
 
@@ -199,6 +204,7 @@ def run(
     compare_act: bool = True,
     out_dir: str | Path | None = None,
     episodes: int = 20,
+    rounds: int = 1,
     print_fn=print,
 ) -> dict:
     """Trains every row for ``steps`` steps through lerobot-train and returns the result (``rows``, ``ratios``)."""
@@ -211,6 +217,7 @@ def run(
             raise ValueError(f"unknown method {m!r}; known: {', '.join(METHODS)}")
     if steps <= warmup:
         raise ValueError(f"steps ({steps}) must exceed the warm-up steps ({warmup})")
+    load_start = _loadavg()
     root = Path(dataset) if dataset else default_dataset(episodes)
     inputs, outputs, act_inputs = _camera_features(root)
     out = Path(out_dir) if out_dir else Path(tempfile.mkdtemp(prefix="sata-bench-train-"))
@@ -222,17 +229,28 @@ def run(
     if compare_act:
         plan += [("vision_only[resnet18]", "resnet18", "vision_only"), ("lerobot_act[resnet18]", "act", ""),
                  ("lerobot_act[resnet18,bf16]", "act_bf16", "")]  # fmt: skip
+    timed: dict[str, list] = {name: [] for name, _, _ in plan}
+    walls: dict[str, list] = {name: [] for name, _, _ in plan}
+    commands = {}
+    for r in range(rounds):
+        # Round-robin (reversed every other round), so that a change of the machine's load over the run falls
+        # on every row alike.
+        for name, kind, method in plan if r % 2 == 0 else plan[::-1]:
+            cmd, env = _row_command(kind, method, common, act_inputs, num_workers)
+            commands[name] = " ".join(cmd)
+            print_fn(f"  [{r + 1}/{rounds}] {name}: lerobot-train, {steps} steps at batch {batch_size} ...")
+            tag = re.sub(r"[^A-Za-z0-9_]+", "_", name).strip("_") + (f"_r{r + 1}" if rounds > 1 else "")
+            t, wall = _train_row(tag, cmd, env, out, threads, warmup)
+            timed[name] += t
+            walls[name].append(wall)
+            part = _summary(t, batch_size)
+            print_fn(f"  [{r + 1}/{rounds}] {name}: {part['samples_per_s']:.1f} samples/s, {part['ms_per_step']:.1f} "
+                     f"ms/step (update {part['update_ms']:.1f}, data {part['data_ms']:.1f})")  # fmt: skip
     rows = []
-    for name, kind, method in plan:
-        cmd, env = _row_command(kind, method, common, act_inputs, num_workers)
-        print_fn(f"  {name}: lerobot-train, {steps} steps at batch {batch_size} ...")
-        row = _train_row(re.sub(r"[^A-Za-z0-9_]+", "_", name).strip("_"), cmd, env, out, threads, warmup, batch_size)
-        row["method"] = name
-        row["command"] = " ".join(cmd)
+    for name, _, _ in plan:
+        row = {"method": name, **_summary(timed[name], batch_size), "wall_s": walls[name], "command": commands[name]}
         row.update(_inference(name, inputs, outputs, threads))
         rows.append(row)
-        print_fn(f"  {name}: {row['samples_per_s']:.1f} samples/s, {row['ms_per_step']:.1f} ms/step (update "
-                 f"{row['update_ms']:.1f}, data {row['data_ms']:.1f}), infer {row['infer_ms']:.2f} ms")  # fmt: skip
     by = {r["method"]: r for r in rows}
     ratios = {}
     if "baseline" in by and "sata" in by:
@@ -246,13 +264,9 @@ def run(
         ratios["vision_only_over_act_bf16_ms_per_step"] = (
             by["vision_only[resnet18]"]["ms_per_step"] / by["lerobot_act[resnet18,bf16]"]["ms_per_step"]
         )
-    try:
-        load = os.getloadavg()
-    except OSError:
-        load = None
     return {
         "benchmark": "train",
-        "environment": {**environment(), "torch_threads": threads, "loadavg": load},
+        "environment": {**environment(), "torch_threads": threads, "loadavg_start": load_start, "loadavg": _loadavg()},
         "config": {
             "dataset": str(root),
             "frames": _frames(root),
@@ -261,6 +275,7 @@ def run(
             "batch_size": batch_size,
             "threads": threads,
             "num_workers": num_workers,
+            "rounds": rounds,
             "out_dir": str(out),
             "timing": "lerobot-train log, mean of updt_s + data_s over the steps after the warm-up",
         },
@@ -269,11 +284,22 @@ def run(
     }
 
 
+def _loadavg() -> list[float] | None:
+    try:
+        return list(os.getloadavg())
+    except OSError:
+        return None
+
+
 def _frames(root: Path) -> int | None:
     try:
         return json.loads((root / "meta/info.json").read_text())["total_frames"]
     except (OSError, ValueError, KeyError):
         return None
+
+
+def _fmt_load(load) -> str:
+    return " ".join(f"{x:.2f}" for x in load) if load else "?"
 
 
 def format_table(result: dict) -> str:
@@ -288,7 +314,9 @@ def format_table(result: dict) -> str:
         lines.append(f"{k}: {v:.3f}")
     c, env = result["config"], result["environment"]
     load = env.get("loadavg")
-    lines.append(f"batch {c['batch_size']}, {c['steps']} steps ({c['warmup']} warm-up), {c['frames']} frames, "
+    lines.append(f"batch {c['batch_size']}, {c['rounds']} round(s) of {c['steps']} steps ({c['warmup']} warm-up), "
+                 f"{c['frames']} frames, "
                  f"{c['threads']} thread(s), {c['num_workers']} worker(s), torch {env['torch']}, "
-                 f"load average {' '.join(f'{x:.2f}' for x in load) if load else '?'}, {env['processor']}")  # fmt: skip
+                 f"load average {_fmt_load(env.get('loadavg_start'))} at the start, {_fmt_load(load)} at the end, "
+                 f"{env['processor']}")  # fmt: skip
     return "\n".join(lines)
