@@ -122,3 +122,9 @@ def test_cpu_dtype_auto_means_bf16_training_of_resnets_only(monkeypatch):
         assert not modeling_sata.use_cpu_bf16(resnet, cuda, training=True)
     forced = make_policy("sata", cpu_dtype="bfloat16").config
     assert modeling_sata.use_cpu_bf16(forced, cpu, training=False)
+    # channels_last follows: on for a ResNet trained in bf16 on the CPU, unless given.
+    for native in (True, False):
+        monkeypatch.setattr(modeling_sata, "cpu_has_native_bf16", lambda native=native: native)
+        assert modeling_sata.use_channels_last(resnet) is native
+        assert not modeling_sata.use_channels_last(cnn)
+    assert make_policy("sata", channels_last=True).model.tactile.channels_last

@@ -129,8 +129,11 @@ class SataConfig(PreTrainedConfig):
     # step at batch 64 takes about 0.7x the float32 time, but the narrow CNN's takes 1.2x (the casts cost more
     # than its small convolutions gain) and single-observation inference 1.5x. Ignored on other devices.
     cpu_dtype: str = "auto"
-    # Backbones (camera and tactile CNNs) in channels_last memory format: oneDNN's preferred layout on CPU.
-    channels_last: bool = False
+    # Backbones (camera and tactile CNNs) in channels_last memory format, oneDNN's preferred layout on CPU (values
+    # unchanged). None: on where the CPU trains a ResNet camera backbone in bf16 (cpu_dtype "auto" or "bfloat16" on
+    # a CPU with native bf16), where it was faster (training and float32 inference); off elsewhere (the narrow
+    # CNN in float32 got slower with it).
+    channels_last: bool | None = None
 
     # ---- chunks and inference
     chunk_size: int | None = None

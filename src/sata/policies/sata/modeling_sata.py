@@ -94,6 +94,15 @@ def use_cpu_bf16(config: SataConfig, device: torch.device, training: bool) -> bo
     return training and config.backbone.startswith("resnet") and cpu_has_native_bf16()
 
 
+def use_channels_last(config: SataConfig) -> bool:
+    """``config.channels_last`` resolved (None: on for a ResNet camera backbone trained in bf16 on this CPU)."""
+    if config.channels_last is not None:
+        return config.channels_last
+    on_cpu = config.device is None or str(config.device).startswith("cpu")
+    bf16 = config.cpu_dtype == "bfloat16" or (config.cpu_dtype == "auto" and cpu_has_native_bf16())
+    return on_cpu and bf16 and config.backbone.startswith("resnet")
+
+
 def make_backbone(name: str, in_channels: int, cnn_width: int, pretrained: str | None) -> tuple[nn.Module, int]:
     """A CNN returning a feature map, and its channel count. 'cnn' is three stride-2 3x3 convolutions
     (spatial size / 8); 'resnet18' / 'resnet34' are torchvision's up to layer4 (spatial size / 32)."""
@@ -128,6 +137,8 @@ class TactileTokenizer(nn.Module):
     linear to the model width. The per-sensor identity embedding is added by the caller (as a positional
     embedding of the encoder)."""
 
+    channels_last = False  # set by SataModel (use_channels_last)
+
     def __init__(self, config: SataConfig, in_channels: int):
         super().__init__()
         self.config = config
@@ -147,7 +158,7 @@ class TactileTokenizer(nn.Module):
     def forward(self, images: Tensor, poses: Tensor | None) -> Tensor:
         B, S = images.shape[:2]
         images = images.flatten(0, 1)  # (B*S, C, H, W)
-        if self.config.channels_last:
+        if self.channels_last:
             images = images.contiguous(memory_format=torch.channels_last)
         x = _features(self.backbone, images)  # (B*S, C', h, w)
         if self.pose_encoder is not None:
@@ -225,10 +236,13 @@ class SataModel(nn.Module):
         self.latent_proj = nn.Linear(config.latent_dim, D)
         self.token_pos_1d = nn.Embedding(2, D)  # latent, state
 
-        if config.channels_last:  # the convolutions' weights in oneDNN's preferred layout (values unchanged)
+        self.channels_last = use_channels_last(config)
+        if self.channels_last:  # the convolutions' weights in oneDNN's preferred layout (values unchanged)
             for name in ("backbone", "tactile"):
                 if hasattr(self, name):
                     getattr(self, name).to(memory_format=torch.channels_last)
+            if hasattr(self, "tactile"):
+                self.tactile.channels_last = True
 
         self.encoder = ACTEncoder(config)
         self.decoder = ACTDecoder(config)
@@ -264,7 +278,7 @@ class SataModel(nn.Module):
     def _camera_features(self, image: Tensor) -> Tensor:
         """(B, 3, H, W) -> (B, D, h, w): backbone, optional average pooling to camera_pool x camera_pool, 1x1
         projection (pooling first: the projection is linear, so the order does not change the result)."""
-        if self.config.channels_last:
+        if self.channels_last:
             image = image.contiguous(memory_format=torch.channels_last)
         fmap = _features(self.backbone, image)  # (B, C', h, w)
         pool = self.config.camera_pool
