@@ -9,6 +9,7 @@ queries). The transformer layers are LeRobot's ACT layers (``lerobot.policies.ac
 
 from __future__ import annotations
 
+import functools
 from collections import deque
 from itertools import chain
 
@@ -74,6 +75,7 @@ def make_kinematics(config: SataConfig) -> SensorKinematics:
 # Backbones and execution
 
 
+@functools.cache
 def cpu_has_native_bf16() -> bool:
     """Whether this CPU computes bfloat16 natively (avx512_bf16 or AMX tiles) and oneDNN can use it."""
     try:
