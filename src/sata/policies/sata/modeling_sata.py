@@ -9,6 +9,7 @@ queries). The transformer layers are LeRobot's ACT layers (``lerobot.policies.ac
 
 from __future__ import annotations
 
+import functools
 from collections import deque
 from itertools import chain
 
@@ -74,6 +75,7 @@ def make_kinematics(config: SataConfig) -> SensorKinematics:
 # Backbones and execution
 
 
+@functools.cache
 def cpu_has_native_bf16() -> bool:
     """Whether this CPU computes bfloat16 natively (avx512_bf16 or AMX tiles) and oneDNN can use it."""
     try:
@@ -92,6 +94,15 @@ def use_cpu_bf16(config: SataConfig, device: torch.device, training: bool) -> bo
     if config.cpu_dtype == "bfloat16":
         return True
     return training and config.backbone.startswith("resnet") and cpu_has_native_bf16()
+
+
+def use_channels_last(config: SataConfig) -> bool:
+    """``config.channels_last`` resolved (None: on for a ResNet camera backbone trained in bf16 on this CPU)."""
+    if config.channels_last is not None:
+        return config.channels_last
+    on_cpu = config.device is None or str(config.device).startswith("cpu")
+    bf16 = config.cpu_dtype == "bfloat16" or (config.cpu_dtype == "auto" and cpu_has_native_bf16())
+    return on_cpu and bf16 and config.backbone.startswith("resnet")
 
 
 def make_backbone(name: str, in_channels: int, cnn_width: int, pretrained: str | None) -> tuple[nn.Module, int]:
@@ -128,6 +139,8 @@ class TactileTokenizer(nn.Module):
     linear to the model width. The per-sensor identity embedding is added by the caller (as a positional
     embedding of the encoder)."""
 
+    channels_last = False  # set by SataModel (use_channels_last)
+
     def __init__(self, config: SataConfig, in_channels: int):
         super().__init__()
         self.config = config
@@ -147,7 +160,7 @@ class TactileTokenizer(nn.Module):
     def forward(self, images: Tensor, poses: Tensor | None) -> Tensor:
         B, S = images.shape[:2]
         images = images.flatten(0, 1)  # (B*S, C, H, W)
-        if self.config.channels_last:
+        if self.channels_last:
             images = images.contiguous(memory_format=torch.channels_last)
         x = _features(self.backbone, images)  # (B*S, C', h, w)
         if self.pose_encoder is not None:
@@ -237,10 +250,13 @@ class SataModel(nn.Module):
             self.env_state_proj = nn.Linear(config.env_state_feature.shape[0], D)
         self.token_pos_1d = nn.Embedding(3 if self.use_env_state else 2, D)  # latent, state[, environment state]
 
-        if config.channels_last:  # the convolutions' weights in oneDNN's preferred layout (values unchanged)
+        self.channels_last = use_channels_last(config)
+        if self.channels_last:  # the convolutions' weights in oneDNN's preferred layout (values unchanged)
             for name in ("backbone", "tactile"):
                 if hasattr(self, name):
                     getattr(self, name).to(memory_format=torch.channels_last)
+            if hasattr(self, "tactile"):
+                self.tactile.channels_last = True
 
         self.encoder = ACTEncoder(config)
         self.decoder = ACTDecoder(config)
@@ -276,7 +292,7 @@ class SataModel(nn.Module):
     def _camera_features(self, image: Tensor) -> Tensor:
         """(B, 3, H, W) -> (B, D, h, w): backbone, optional average pooling to camera_pool x camera_pool, 1x1
         projection (pooling first: the projection is linear, so the order does not change the result)."""
-        if self.config.channels_last:
+        if self.channels_last:
             image = image.contiguous(memory_format=torch.channels_last)
         fmap = _features(self.backbone, image)  # (B, C', h, w)
         pool = self.config.camera_pool
