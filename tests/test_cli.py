@@ -100,3 +100,16 @@ def test_experts_writes_rates_for_both_experts(tmp_path, capsys):
     ok = sum(e["is_success"] for e in report["expert_episodes"])
     assert report["expert_success_rate"] == ok / 2
     assert {"blind_success_rate", "expert_first_contact_success_rate", "expert_completion_time_s"} <= set(report)
+
+
+def test_an_expert_a_task_lacks_is_named_with_the_ones_it_has(tmp_path, capsys):
+    assert main(["collect", "--task", "usb_insert", "--episodes", "1", "--out", str(tmp_path / "d"),
+                 "--expert", "observed", "--no-progress"]) == 2  # fmt: skip
+    assert "no 'observed' expert; its experts: privileged, blind" in capsys.readouterr().err
+    assert not (tmp_path / "d").exists()
+
+
+def test_eval_refuses_contradictory_inference_settings(capsys):
+    assert main(["eval", "--policy", "nowhere", "--task", "card_slide", "--n-action-steps", "5",
+                 "--temporal-ensemble", "0.01"]) == 2  # fmt: skip
+    assert "n_action_steps must be 1" in capsys.readouterr().err
