@@ -323,13 +323,10 @@ class CardExpert(PoseServoExpert):
             if not self.reached(T, tol_m=0.001, tol_rad=0.03):
                 return T
             self.phase = "descend"
-        if self.phase == "descend":
-            self.height_m = max(-self.press_m, self.height_m - self.descend_m_s * dt)
-            if self.height_m <= -self.press_m:
-                self.count += 1
-                if self.count >= self.settle_steps:
-                    self.phase, self.count = "drag", 0
+        if self.phase in ("descend", "press"):
+            self.find_surface(dt)  # ends in "drag"
         elif self.phase == "drag":
+            self.hold_press(dt)
             angle = env.fan_angle()
             # The command leads the card (the pad's tangential compliance lags it), never by more than lead_rad.
             self.angle_cmd = min(self.angle_cmd + self.fan_rad_s * dt, angle + self.lead_rad, target + self.lead_rad)
@@ -338,6 +335,17 @@ class CardExpert(PoseServoExpert):
         elif self.phase == "lift":
             self.height_m = min(self.hover_m, self.height_m + self.descend_m_s * dt)
         return env.pad_on_card(self.deck_belief(), self.angle_cmd, self.height_m)
+
+    def find_surface(self, dt: float) -> None:
+        """Descend to ``press_m`` below the believed surface, settle, then drag."""
+        self.height_m = max(-self.press_m, self.height_m - self.descend_m_s * dt)
+        if self.height_m <= -self.press_m:
+            self.count += 1
+            if self.count >= self.settle_steps:
+                self.phase, self.count = "drag", 0
+
+    def hold_press(self, dt: float) -> None:
+        """The press height while dragging: held where the descent left it."""
 
 
 def pad_depth_mm(obs: dict, finger: str = "thumb") -> np.ndarray:
@@ -389,15 +397,8 @@ class ObservedCardExpert(CardExpert):
         rate = self.force_gain_m_s * err if self.touching else self.max_rate_m_s
         self.height_m -= float(np.clip(rate, -self.max_rate_m_s, self.max_rate_m_s)) * dt
 
-    def target_tool(self) -> np.ndarray:
-        env = self.env
-        dt = env.dt_s
-        target = env.fan_target_rad
-        if self.phase == "approach":
-            T = env.pad_on_card(self.deck_belief(), self.angle_cmd, self.height_m)
-            if not self.reached(T, tol_m=0.001, tol_rad=0.03):
-                return T
-            self.phase = "descend"
+    def find_surface(self, dt: float) -> None:
+        """Descend until the pad touches, then servo the force until it has held ``settle_steps`` steps."""
         if self.phase == "descend":
             if self.touching:
                 self.phase, self.count = "press", 0
@@ -409,12 +410,6 @@ class ObservedCardExpert(CardExpert):
             self.count = self.count + 1 if close else 0
             if self.count >= self.settle_steps:
                 self.phase = "drag"
-        elif self.phase == "drag":
-            self._servo_force(dt)
-            angle = env.fan_angle()
-            self.angle_cmd = min(self.angle_cmd + self.fan_rad_s * dt, angle + self.lead_rad, target + self.lead_rad)
-            if angle >= target - self.release_rad:
-                self.phase = "lift"
-        elif self.phase == "lift":
-            self.height_m = min(self.hover_m, self.height_m + self.descend_m_s * dt)
-        return env.pad_on_card(self.deck_belief(), self.angle_cmd, self.height_m)
+
+    def hold_press(self, dt: float) -> None:
+        self._servo_force(dt)

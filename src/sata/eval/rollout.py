@@ -21,8 +21,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from lerobot.utils.constants import OBS_ENV_STATE as ENV_STATE_KEY
 
-from sata.envs.base import ENV_STATE_KEY
 from sata.eval.stats import summarize
 
 
