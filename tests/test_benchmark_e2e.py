@@ -20,7 +20,7 @@ def test_tiny_benchmark_end_to_end(tmp_path):
     assert [r["status"] for r in summary["runs"]] == ["ran", "ran"]
     assert any("ETA" in line for line in lines) and any("[1/2 usb_insert/sata/seed0]" in line for line in lines)
 
-    data = json.loads((out / "data/usb_insert+state/meta/sata.json").read_text())
+    data = json.loads((out / "data/usb_insert+state+hold=0.5s/meta/sata.json").read_text())
     assert len(data["episodes"]) == 2
     for method in ("sata", "vision_only"):
         rdir = out / "runs/usb_insert" / method / "seed0"

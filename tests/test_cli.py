@@ -113,3 +113,10 @@ def test_eval_refuses_contradictory_inference_settings(capsys):
     assert main(["eval", "--policy", "nowhere", "--task", "card_slide", "--n-action-steps", "5",
                  "--temporal-ensemble", "0.01"]) == 2  # fmt: skip
     assert "n_action_steps must be 1" in capsys.readouterr().err
+
+
+def test_collect_refuses_a_negative_hold_after_success(tmp_path, capsys):
+    assert main(["collect", "--task", "card_slide", "--episodes", "1", "--out", str(tmp_path / "d"),
+                 "--hold-after-success", "-1", "--no-progress"]) == 2  # fmt: skip
+    assert "--hold-after-success -1.0: expected seconds >= 0" in capsys.readouterr().err
+    assert not (tmp_path / "d").exists()

@@ -136,6 +136,44 @@ def test_expert_succeeds(task):
     env.close()
 
 
+def test_hold_after_success_records_what_follows_without_changing_the_outcome():
+    """With ``hold_after_success_s`` the episode runs that many control steps past success; until success it is
+    step for step the same episode as without (the reference), and its outcome metrics are those of the
+    success step. Stepping past the hold raises, as after any ending."""
+    task = "card_slide"
+    ref = make(task, cameras=())
+    held = make(task, cameras=(), hold_after_success_s=0.5)
+    obs_r, _ = ref.reset(seed=0)
+    obs_h, _ = held.reset(seed=0)
+    er, eh = ref.make_expert(), held.make_expert()
+    er.reset()
+    eh.reset()
+    steps_r = 0
+    while True:
+        a = er.act(obs_r)
+        np.testing.assert_array_equal(a, eh.act(obs_h))
+        obs_r, _, term_r, trunc_r, info_r = ref.step(a)
+        obs_h, _, term_h, trunc_h, info_h = held.step(a)
+        steps_r += 1
+        np.testing.assert_array_equal(obs_r["observation.state"], obs_h["observation.state"])
+        if term_r or trunc_r:
+            break
+        assert not term_h
+    assert info_r["is_success"] and not term_h  # the reference ended at success, the held episode goes on
+    extra = 0
+    while not (term_h or trunc_h):
+        obs_h, _, term_h, trunc_h, info_h = held.step(eh.act(obs_h))
+        extra += 1
+        for key in ("is_success", "completion_time_s", "first_contact_success", "end_event"):
+            assert info_h[key] == info_r[key], key
+    assert extra == round(0.5 * held.fps)
+    assert info_h["time_s"] == pytest.approx((steps_r + extra) * held.dt_s)
+    with pytest.raises(RuntimeError, match="ended"):
+        held.step(eh.act(obs_h))
+    ref.close()
+    held.close()
+
+
 def test_arm_ik_matches_mujoco():
     env = make(TASKS[0], cameras=())
     env.reset(seed=0)

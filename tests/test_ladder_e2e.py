@@ -14,7 +14,7 @@ def test_tiny_ladder_end_to_end(tmp_path):
     report = ladder.run_ladder(out, "card_slide", methods=["privileged_state", "vision_only"], seeds=[0], demos=2,
                                steps=2, batch_size=2, checkpoints=2, eval_episodes=1, settings=["chunk", "ensemble"],
                                eval_env_overrides={"episode_s": 1.0}, print_fn=lambda s: None)  # fmt: skip
-    data = json.loads((out / "data/card_slide+expert=observed+state/meta/sata.json").read_text())
+    data = json.loads((out / "data/card_slide+expert=observed+state+hold=0.5s/meta/sata.json").read_text())
     assert data["expert"] == {"kind": "scripted", "blind": False, "expert": "observed"}
     assert "observation.environment_state" in data["features"]
     for method in ("privileged_state", "vision_only"):

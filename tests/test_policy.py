@@ -296,3 +296,96 @@ def test_action_residual_predicts_offsets_from_the_state_for_moving_joints_only(
     expected[:, 3] = 0.0
     torch.testing.assert_close(chunk, expected[:, None, :].expand_as(chunk))
     assert policy.model.residual_mask[3] == 0 and policy.model.residual_mask.sum() == J - 1
+
+
+def test_action_residual_offsets_are_normalised_by_their_own_statistics(tmp_path):
+    """The offsets' mean and std per chunk step and joint are those of (target - current state) over the first
+    training batches' unpadded steps (computed here with numpy from the raw batch), they freeze afterwards,
+    are saved with the weights, and the loss is scaled into their units (action_std / residual_std)."""
+    import numpy as np
+
+    from policy_fixtures import J, features
+
+    g = torch.Generator().manual_seed(1)
+    mean, std = torch.rand(J, generator=g), 0.05 + torch.rand(J, generator=g)
+    std[3] = 0.0
+    stats = {"action": {"mean": mean, "std": std, "min": mean - 2 * std, "max": mean + 2 * std},
+             "observation.state": {"mean": torch.zeros(J), "std": torch.ones(J)}}  # fmt: skip
+    config = make_config("vision_only", action_residual=True, residual_stats_batches=2, input_features=features())
+    torch.manual_seed(0)
+    policy = SataPolicy(config, dataset_stats=stats)
+    policy.train()
+    batches = [make_batch(config, seed=s, training=True) for s in (4, 5, 6)]
+    for b in batches[:2]:
+        b["action_is_pad"][0, -3:] = True  # an episode's end inside the chunk
+    for b in batches:
+        policy.forward(b)
+    # numpy reference over the first two batches only (the third must not count)
+    offsets, valid = [], []
+    for b in batches[:2]:
+        a = b["action"].numpy() * std.clamp_min(1e-3).numpy() + mean.numpy()  # the pipeline's normalisation undone
+        offsets.append(a - b["observation.state"].numpy()[:, None, :])
+        valid.append(~b["action_is_pad"].numpy())
+    offsets, valid = np.concatenate(offsets), np.concatenate(valid)  # (2B, chunk, J), (2B, chunk)
+    ref_mean = np.array([[offsets[valid[:, k], k, j].mean() for j in range(J)] for k in range(offsets.shape[1])])
+    ref_std = np.array([[offsets[valid[:, k], k, j].std() for j in range(J)] for k in range(offsets.shape[1])])
+    model = policy.model
+    assert int(model.residual_batches) == 2
+    np.testing.assert_allclose(model.residual_mean.numpy(), ref_mean, rtol=1e-4, atol=1e-6)
+    np.testing.assert_allclose(model.residual_std.numpy(), np.maximum(ref_std, 1e-3), rtol=1e-4, atol=1e-6)
+    scale = model.residual_loss_scale()
+    torch.testing.assert_close(scale[:, 0], model.action_std[0] / model.residual_std[:, 0])
+    assert torch.all(scale[:, 3] == 1)  # the constant joint keeps the absolute prediction and loss
+    # zero head: the prediction is the state plus the mean offset of each chunk step
+    with torch.no_grad():
+        model.action_head.weight.zero_()
+        model.action_head.bias.zero_()
+    obs = observation(make_batch(config, seed=7, training=False))
+    chunk = policy.predict_action_chunk(obs)  # (B, chunk, J)
+    s = obs["observation.state"][:, None, :]
+    expected = (s + model.residual_mean - model.action_mean) / model.action_std
+    expected[..., 3] = 0.0
+    torch.testing.assert_close(chunk, expected)
+    policy.save_pretrained(tmp_path)
+    again = SataPolicy.from_pretrained(tmp_path)
+    torch.testing.assert_close(again.model.residual_std, model.residual_std)
+    assert int(again.model.residual_batches) == 2
+
+
+def test_camera_keypoints_are_the_softmax_expected_positions_and_features():
+    """Spatial-softmax tokens: with attention logits that single out one feature-map cell, a keypoint's (x, y)
+    is that cell's coordinate in [-1, 1] and its features are that cell's; with flat logits they are the
+    grid's centre and the map's mean (each computed here from the backbone's own feature map)."""
+    config = make_config("sata", camera_keypoints=3)
+    torch.manual_seed(0)
+    policy = SataPolicy(config)
+    model = policy.model
+    image = make_batch(config, seed=8, training=False)[CAMERA]  # (B, 3, H, W)
+    fmap = model.backbone(image)  # (B, C, h, w)
+    B, _, h, w = fmap.shape
+    captured = {}
+    model.keypoint_proj.register_forward_hook(lambda m, inp, out: captured.update(x=inp[0]))
+    with torch.no_grad():
+        model.keypoint_attn.weight.zero_()
+        model.keypoint_attn.bias.zero_()
+        model._camera_keypoints(image)
+        flat = captured["x"]  # (B, K, 2 + C)
+        torch.testing.assert_close(flat[..., :2], torch.zeros(B, 3, 2), atol=1e-6, rtol=0)
+        torch.testing.assert_close(flat[0, 0, 2:], fmap[0].mean(dim=(1, 2)), atol=1e-5, rtol=1e-5)
+        model.keypoint_attn.bias.copy_(torch.zeros(3))
+        row, col = h - 1, 1
+        mask = torch.full((h, w), -1e4)
+        mask[row, col] = 0.0
+        model.keypoint_attn.forward = lambda f: mask.expand(f.shape[0], 3, h, w)
+        model._camera_keypoints(image)
+        sharp = captured["x"]
+        expected_xy = torch.tensor([-1 + 2 * col / (w - 1), -1 + 2 * row / (h - 1)])
+        torch.testing.assert_close(sharp[1, 2, :2], expected_xy, atol=1e-5, rtol=0)
+        torch.testing.assert_close(sharp[1, 2, 2:], fmap[1, :, row, col], atol=1e-5, rtol=1e-5)
+    # and a policy with keypoint tokens trains through them
+    policy = SataPolicy(config)
+    model = policy.model
+    loss, _ = policy.forward(make_batch(config, seed=9))
+    assert torch.isfinite(loss)
+    loss.backward()
+    assert model.keypoint_attn.weight.grad is not None and model.keypoint_attn.weight.grad.abs().sum() > 0

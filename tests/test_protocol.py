@@ -93,3 +93,12 @@ def test_prepare_a_run_folder(tmp_path):
         protocol._prepare(rdir, _config(steps=8), overwrite=False)
     assert protocol._prepare(rdir, _config(steps=8), overwrite=True) == "new"
     assert not (rdir / "train").exists()
+
+
+def test_dataset_folders_differ_by_how_they_were_recorded(tmp_path):
+    """Datasets recorded with another expert, privileged state or hold after success never share a folder."""
+    base = protocol.dataset_dir(tmp_path, "card_slide")
+    assert base == tmp_path / "data" / "card_slide"
+    held = protocol.dataset_dir(tmp_path, "card_slide", None, "observed", True, 0.5)
+    assert held == tmp_path / "data" / "card_slide+expert=observed+state+hold=0.5s"
+    assert protocol.dataset_dir(tmp_path, "card_slide", None, "observed", True) != held

@@ -377,6 +377,9 @@ def _collect_arguments(p: argparse.ArgumentParser) -> None:
         help="also record observation.environment_state (the task's privileged state; rung 0)",
     )
     p.add_argument("--seed-start", type=int, default=0, help="first collection seed (default: 0)")
+    p.add_argument("--hold-after-success", type=float, default=0.0, metavar="S",
+                   help="keep recording S seconds after each success (what the expert does after reaching the goal; "
+                   "the outcome is fixed at success). Default 0: episodes end at success")  # fmt: skip
     p.add_argument("--camera-video", action="store_true", help="store camera images as mp4 (tactile stays PNG)")
     p.add_argument("--repo-id", help="LeRobot repo id (default: local/sata_<task>)")
     p.add_argument("--commit-every", type=int, default=1, help="episodes per LeRobot writer session (default: 1)")
@@ -389,11 +392,16 @@ def _run_collect(args: argparse.Namespace) -> int:
     from sata.data.collect import CollectionMismatchError, collect, load_collection_metadata
     from sata.data.seeds import SeedRangeError
 
+    if args.hold_after_success < 0:
+        print(f"error: --hold-after-success {args.hold_after_success}: expected seconds >= 0", file=sys.stderr)
+        return 2
     try:
         root = collect(args.task, args.episodes, args.out, blind=args.blind, repo_id=args.repo_id,
                        seed_start=args.seed_start, camera_video=args.camera_video, progress=not args.no_progress,
                        commit_every=args.commit_every,
-                       env_overrides={"privileged_state": True} if args.privileged_state else None,
+                       env_overrides={**({"privileged_state": True} if args.privileged_state else {}),
+                                      **({"hold_after_success_s": args.hold_after_success}
+                                         if args.hold_after_success else {})} or None,
                        expert=args.expert)  # fmt: skip
     except (CollectionMismatchError, SeedRangeError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)

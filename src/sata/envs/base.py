@@ -46,6 +46,12 @@ class TaskConfig:
     # (``SataEnv.privileged_state``). Off by default, so datasets carry no information a deployed policy could
     # not have; on for the learnability ladder's rung 0 (the pipeline's ceiling, docs/experiments.md).
     privileged_state: bool = False
+    # Keep stepping this long after success before the episode terminates (s). The outcome and its metrics are
+    # fixed at the success step; later failures are ignored. For recording demonstrations: an episode that ends
+    # the moment the thumb lifts off (or the plug seats) holds only a few frames of what comes after reaching the
+    # goal, and the chunks of its last steps are padding, so a policy never learns to stop (it drags the card on
+    # past the target, which no demonstration shows). Evaluation keeps 0: the episode ends at success.
+    hold_after_success_s: float = 0.0
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -209,7 +215,7 @@ class SataEnv(gym.Env):
         return self._observation(), self._info()
 
     def step(self, action):
-        if self._end_event is not None:
+        if self._end_event is not None and not self._holding():
             raise RuntimeError(f"the episode has ended ({self._end_event}); call reset()")
         action = np.asarray(action, dtype=float)
         if action.shape != (len(ROBOT_JOINTS),) or not np.all(np.isfinite(action)):
@@ -217,6 +223,10 @@ class SataEnv(gym.Env):
                              f"the order {list(ROBOT_JOINTS)}), got shape {action.shape}")  # fmt: skip
         self.robot.step(action)
         self._step += 1
+        if self._success_step is not None:  # holding after success: the outcome is fixed
+            self.evaluate()
+            terminated = not self._holding()
+            return self._observation(), 0.0, terminated, False, self._info()
         ev = self.evaluate()
         self._track_first_contact(ev)
         self._max_progress = max(self._max_progress, 1.0 if ev.success else min(max(ev.progress, 0.0), 1.0))
@@ -224,11 +234,18 @@ class SataEnv(gym.Env):
         truncated = not terminated and self._step >= self.max_steps
         if ev.success:
             self._success_step, self._end_event = self._step, "success"
+            terminated = not self._holding()
         elif ev.failure is not None:
             self._end_event = ev.failure
         elif truncated:
             self._end_event = "timeout"
         return self._observation(), float(ev.success), terminated, truncated, self._info()
+
+    def _holding(self) -> bool:
+        """After success, whether the episode still runs its ``hold_after_success_s``."""
+        if self._success_step is None:
+            return False
+        return self._step < self._success_step + round(self.config.hold_after_success_s * self.fps)
 
     def _track_first_contact(self, ev: TaskEvents) -> None:
         if ev.contact and self._first_contact_step is None:

@@ -293,6 +293,11 @@ class CardExpert(PoseServoExpert):
     press_m = 0.003
     descend_m_s = 0.015
     fan_rad_s = 0.25
+    # The last few degrees are dragged slowly (as a person does near a mark), so the lift-off decision is taken
+    # over several control steps rather than within one chunk of actions (at 0.25 rad/s one 10-step chunk
+    # covers 4.8 deg against a +-2.5 deg tolerance).
+    slow_within_rad = math.radians(6.0)
+    slow_fan_rad_s = 0.08
     lead_rad = 0.05
     release_rad = math.radians(0.5)  # lifts this short of the target: the card creeps on as the thumb unloads
     settle_steps = 6
@@ -329,7 +334,8 @@ class CardExpert(PoseServoExpert):
             self.hold_press(dt)
             angle = env.fan_angle()
             # The command leads the card (the pad's tangential compliance lags it), never by more than lead_rad.
-            self.angle_cmd = min(self.angle_cmd + self.fan_rad_s * dt, angle + self.lead_rad, target + self.lead_rad)
+            rate = self.slow_fan_rad_s if angle >= target - self.slow_within_rad else self.fan_rad_s
+            self.angle_cmd = min(self.angle_cmd + rate * dt, angle + self.lead_rad, target + self.lead_rad)
             if angle >= target - self.release_rad:
                 self.phase = "lift"
         elif self.phase == "lift":

@@ -77,6 +77,9 @@ class Preset:
     # Record observation.environment_state (the privileged state) too, so that the ladder's rung 0 can train
     # on the same demonstrations; the paper's methods ignore it.
     privileged_state: bool = False
+    # Record this long after each demonstration's success (TaskConfig.hold_after_success_s): the demonstrations
+    # then show what follows reaching the goal (lifting off and staying off), not an episode cut at success.
+    hold_after_success_s: float = 0.0
     # How the trained policies run in evaluation (sata.eval.rollout.inference_settings); empty: as trained.
     inference: dict = field(default_factory=dict)
     scaled_down: str = ""  # what differs from the paper's recipe, said in the output and in the tables
@@ -88,10 +91,15 @@ class Preset:
 PRESETS: dict[str, Preset] = {
     "paper": Preset("paper", "paper", demos=200, epochs=20, batch_size=64, lr=1e-4, seeds=(0, 1, 2),
                     eval_episodes=20, device="cuda"),
-    "cpu": Preset("cpu", "cpu", demos=20, epochs=10, batch_size=64, lr=1e-4, seeds=(0, 1, 2), eval_episodes=10,
-                  expert="auto", privileged_state=True,
-                  scaled_down="20 demonstrations per task instead of 200, 10 epochs instead of 20, 10 evaluation "
-                  "episodes per run, the cpu-size policy (narrow CNNs, width 64, 2+2 layers, chunks of 20)"),
+    # The recipe docs/results.md measured on card_slide: the observed expert, 0.5 s recorded past each success,
+    # 200 demonstrations, 3,000 steps, the cpu-size policy (chunks predicted as offsets from the state), 20
+    # evaluation episodes with temporal ensembling.
+    "cpu": Preset("cpu", "cpu", demos=200, epochs=0, batch_size=64, lr=1e-4, seeds=(0, 1, 2), eval_episodes=20,
+                  steps=3000, expert="auto", privileged_state=True, hold_after_success_s=0.5,
+                  inference={"n_action_steps": 1, "temporal_ensemble_coeff": 0.01},
+                  scaled_down="3,000 training steps instead of 20 epochs (about 5 epochs of 200 card_slide "
+                  "demonstrations), the cpu-size policy (narrow CNNs, width 64, 2+2 layers, chunks of 20 predicted "
+                  "as offsets from the joint state), temporal ensembling (0.01) in evaluation"),
     "demo": Preset("demo", "cpu", demos=16, epochs=0, batch_size=32, lr=1e-4, seeds=(0,), eval_episodes=5,
                    steps=200, tasks=("usb_insert",), methods=("sata", "vision_only"), n_videos=1, checkpoints=1,
                    scaled_down="usb_insert only, sata and vision_only, 16 demonstrations, 200 training steps at "
@@ -202,11 +210,13 @@ def expert_for(preset: Preset, task: str) -> str:
 
 
 def dataset_dir(out: str | Path, task: str, collect_overrides: dict | None = None, expert: str = "privileged",
-                privileged_state: bool = False) -> Path:  # fmt: skip
-    """``<out>/data/<task>``, tagged with the expert (when not the privileged one), the privileged state and
-    the env overrides, so that differently recorded demonstrations never share a folder."""
+                privileged_state: bool = False, hold_after_success_s: float = 0.0) -> Path:  # fmt: skip
+    """``<out>/data/<task>``, tagged with the expert (when not the privileged one), the privileged state, the
+    hold after success and the env overrides, so that differently recorded demonstrations never share a
+    folder."""
     tags = [f"expert={expert}"] if expert != "privileged" else []
     tags += ["state"] if privileged_state else []
+    tags += [f"hold={hold_after_success_s:g}s"] if hold_after_success_s else []
     if tags:
         task = f"{task}+{'+'.join(tags)}"
     if not collect_overrides:
@@ -645,7 +655,9 @@ def _run_benchmark(out, preset, *, tasks, methods, seeds, demos, epochs, steps, 
         overrides = json.loads(ov)
         expert = expert_for(p, task)
         collect_overrides = {**(overrides or {}), **({"privileged_state": True} if p.privileged_state else {})}
-        root = dataset_dir(out, task, overrides, expert, p.privileged_state)
+        if p.hold_after_success_s:
+            collect_overrides["hold_after_success_s"] = p.hold_after_success_s
+        root = dataset_dir(out, task, overrides, expert, p.privileged_state, p.hold_after_success_s)
         prog.remaining_s = remaining(0, len(needed) - i)
         prog.say(f"demonstrations: {demos} of {task} into {root}" + (f" (env {overrides})" if overrides else ""))
         t0 = time.perf_counter()

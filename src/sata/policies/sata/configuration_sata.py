@@ -43,11 +43,12 @@ SIZES: dict[str, dict[str, object]] = {
     # The paper's scale (a GPU): ResNet18 for cameras and tactile images, ACT's original widths, chunks of 100.
     "paper": {"backbone": "resnet18", "tactile_backbone": "resnet18", "dim_model": 512, "n_heads": 8,
               "dim_feedforward": 3200, "n_encoder_layers": 4, "n_decoder_layers": 4, "n_vae_encoder_layers": 4,
-              "chunk_size": 100, "n_action_steps": 100, "cnn_width": 64, "camera_pool": 0},
+              "chunk_size": 100, "n_action_steps": 100, "cnn_width": 64, "camera_pool": 0,
+              "action_residual": False},
     # Small enough to train on two CPU cores: a narrow CNN, width 64, 2 encoder and 2 decoder layers.
     "cpu": {"backbone": "cnn", "tactile_backbone": "cnn", "dim_model": 64, "n_heads": 4, "dim_feedforward": 256,
             "n_encoder_layers": 2, "n_decoder_layers": 2, "n_vae_encoder_layers": 2, "chunk_size": 20,
-            "n_action_steps": 10, "cnn_width": 32, "camera_pool": 4},
+            "n_action_steps": 10, "cnn_width": 32, "camera_pool": 4, "action_residual": True},
 }  # fmt: skip
 
 TACTILE_MODES = ("none", "tokens")
@@ -115,6 +116,11 @@ class SataConfig(PreTrainedConfig):
     # camera_pool**2 tokens per camera) before the projection to the model width. 0: the map as it is (ACT's
     # one token per feature-map pixel; 8 x 8 = 64 tokens per 64 x 64 camera with the narrow CNN).
     camera_pool: int | None = None
+    # Camera tokens: 0 -> the (pooled) feature-map grid above; K > 0 -> K spatial-softmax keypoints per camera
+    # (robomimic's and diffusion_policy's image encoder): each of K learned 1x1 attention maps is softmaxed over
+    # the feature map, and its token is the projection of the expected (x, y) in [-1, 1] and the attended
+    # features, with a learned embedding per keypoint. Sub-cell positions instead of averages over 2x2 cells.
+    camera_keypoints: int = 0
     dim_model: int | None = None
     n_heads: int | None = None
     dim_feedforward: int | None = None
@@ -150,10 +156,16 @@ class SataConfig(PreTrainedConfig):
     camera_shift_px: int | None = None
 
     # Predict the action chunk as an offset from the current joint state (for the joints that move in the
-    # demonstrations): actions = state + network output, in the action's normalised units. The targets of a
-    # position-controlled hand are the state plus a small lead (and, in contact, the servo's deflection), so
-    # the network learns the small part; absolute targets make it reproduce the state through its own layers.
-    action_residual: bool = False
+    # demonstrations): actions = state + offset. The network predicts the offset normalised by the offsets'
+    # own mean and std per chunk step and joint (estimated from the first training batches), and the L1 loss
+    # is taken in those units. The targets of a position-controlled hand are the state plus a small lead, so
+    # the network learns the small part at the precision of the small part: with absolute targets a 1 %
+    # error of card_slide's workspace is 0.3-0.5 mm and 4 mrad per joint, several times the task's tolerance.
+    # None: on at the cpu size (it is the cpu recipe: docs/results.md), off at paper (ACT's absolute targets).
+    action_residual: bool | None = None
+    # Training batches whose offsets set the offsets' normalisation (per chunk step and joint) under
+    # action_residual; the statistics then freeze and are saved with the weights.
+    residual_stats_batches: int = 20
 
     # ---- chunks and inference
     chunk_size: int | None = None
@@ -208,6 +220,8 @@ class SataConfig(PreTrainedConfig):
         _choose("tactile_backbone", self.tactile_backbone, BACKBONES)
         _choose("pose_rotation", self.pose_rotation, ("rotvec", "rot6d"))
         _choose("cpu_dtype", self.cpu_dtype, ("float32", "bfloat16", "auto"))
+        if self.camera_keypoints < 0:
+            raise ValueError(f"camera_keypoints={self.camera_keypoints}: expected 0 (grid tokens) or a count")
         if self.camera_pool < 0:
             raise ValueError(f"camera_pool={self.camera_pool}: expected 0 (no pooling) or a positive side")
         if self.tactile_mode == "none" and self.pose_usage != "none":

@@ -199,12 +199,22 @@ class SataModel(nn.Module):
         if config.action_residual:
             if A != J:
                 raise ValueError(f"action_residual needs actions in the state's joint order; action width {A}, "
-                                 f"state width {J}")  # fmt: skip
+                                 f"state width {J} (it is on by default at the cpu size: pass "
+                                 f"--policy.action_residual=false)")  # fmt: skip
             # The action normalisation (the pipeline's, std floored: processor_sata.floor_std), so that the state
             # can be put in the action's normalised units; and which joints move in the demonstrations.
             self.register_buffer("action_mean", torch.zeros(A))
             self.register_buffer("action_std", torch.ones(A))
             self.register_buffer("residual_mask", torch.zeros(A))
+            # The offsets' own statistics per chunk step and joint (m, rad), estimated from the first
+            # ``residual_stats_batches`` training batches (``update_residual_stats``) and saved with the weights:
+            # the network predicts offsets in these units, so its precision scales with how far a joint moves
+            # within a chunk, not with the whole workspace (about 10-30x finer on card_slide's arm).
+            C = config.chunk_size
+            self.register_buffer("residual_mean", torch.zeros(C, A))
+            self.register_buffer("residual_std", torch.ones(C, A))
+            self.register_buffer("residual_sums", torch.zeros(3, C, A, dtype=torch.float64))  # count, sum, sum sq
+            self.register_buffer("residual_batches", torch.zeros((), dtype=torch.long))
 
         self.kinematics = make_kinematics(config) if config.pose_usage != "none" else None
         pose_dim = pose_feature_dim(config.pose_rotation)
@@ -228,7 +238,13 @@ class SataModel(nn.Module):
             self.backbone, cam_channels = make_backbone(
                 config.backbone, channels.pop(), config.cnn_width, config.pretrained_backbone_weights
             )
-            self.camera_proj = nn.Conv2d(cam_channels, D, kernel_size=1)
+            if not config.camera_keypoints:
+                self.camera_proj = nn.Conv2d(cam_channels, D, kernel_size=1)
+            else:
+                K = config.camera_keypoints
+                self.keypoint_attn = nn.Conv2d(cam_channels, K, kernel_size=1)  # K attention logits per cell
+                self.keypoint_proj = nn.Linear(2 + cam_channels, D)  # [x, y, attended features] -> D
+                self.keypoint_embed = nn.Embedding(K, D)
             self.camera_pos_2d = ACTSinusoidalPositionEmbedding2d(D // 2)
             self._sine_pos_cache: dict[tuple, Tensor] = {}  # (h, w, device) -> (1, D, h, w); not saved
             self.camera_embed = nn.Embedding(len(self.camera_keys), D)
@@ -300,6 +316,21 @@ class SataModel(nn.Module):
             fmap = F.adaptive_avg_pool2d(fmap, pool)
         return self.camera_proj(fmap).contiguous()  # (B, D, h', w')
 
+    def _camera_keypoints(self, image: Tensor) -> Tensor:
+        """(B, 3, H, W) -> (K, B, D) spatial-softmax keypoint tokens (``config.camera_keypoints``)."""
+        if self.channels_last:
+            image = image.contiguous(memory_format=torch.channels_last)
+        fmap = _features(self.backbone, image).float()  # (B, C', h, w)
+        h, w = fmap.shape[-2:]
+        attn = self.keypoint_attn(fmap).flatten(2).softmax(-1)  # (B, K, h*w)
+        ys = torch.linspace(-1, 1, h, device=fmap.device)
+        xs = torch.linspace(-1, 1, w, device=fmap.device)
+        grid = torch.stack(torch.meshgrid(xs, ys, indexing="xy"), dim=-1).reshape(h * w, 2)  # (h*w, 2) x, y
+        xy = attn @ grid  # (B, K, 2)
+        feats = attn @ fmap.flatten(2).transpose(1, 2)  # (B, K, C')
+        tokens = self.keypoint_proj(torch.cat([xy, feats], dim=-1))  # (B, K, D)
+        return tokens.transpose(0, 1)  # (K, B, D)
+
     def _camera_sine_pos(self, fmap: Tensor) -> Tensor:
         """ACT's 2D sine position embedding (1, D, h, w) of a feature map's grid. It depends only on (h, w), so
         it is computed once per grid size and device (the same float32 values as calling it every time)."""
@@ -349,6 +380,10 @@ class SataModel(nn.Module):
             tokens.append(self.env_state_proj(batch[OBS_ENV_STATE]).unsqueeze(0))  # (1, B, D), normalised
         pos += [self.token_pos_1d.weight[:, None][i : i + 1] for i in range(len(tokens))]  # (1, 1, D) each
         for i, key in enumerate(self.camera_keys):
+            if cfg.camera_keypoints:
+                tokens.append(self._camera_keypoints(batch[key]).to(x_dtype(tokens)))  # (K, B, D)
+                pos.append((self.keypoint_embed.weight + self.camera_embed.weight[i])[:, None])  # (K, 1, D)
+                continue
             fmap = self._camera_features(batch[key])  # (B, D, h, w)
             cam_pos = self._camera_sine_pos(fmap) + self.camera_embed.weight[i][None, :, None, None]  # (1, D, h, w)
             tokens.append(fmap.flatten(2).permute(2, 0, 1))  # (h*w, B, D)
@@ -365,14 +400,47 @@ class SataModel(nn.Module):
             queries, memory, encoder_pos_embed=pos_embed, decoder_pos_embed=self.decoder_pos_embed.weight.unsqueeze(1)
         )  # (chunk, B, D)
         actions = self.action_head(out.transpose(0, 1))  # (B, chunk, A)
-        if cfg.action_residual:  # the chunk as an offset from the current joint state (normalised action units)
-            state_in_action_units = (state - self.action_mean) / self.action_std  # (B, A)
-            actions = actions + (state_in_action_units * self.residual_mask)[:, None, :]  # (B, chunk, A)
+        if cfg.action_residual:  # the chunk as an offset from the current joint state, in the offsets' units
+            offset = actions.float() * self.residual_std + self.residual_mean  # (B, chunk, A) m, rad
+            absolute_n = (state[:, None, :] + offset - self.action_mean) / self.action_std  # (B, chunk, A)
+            actions = torch.where(self.residual_mask.bool(), absolute_n, actions.float())  # normalised absolute
         return actions, (mu, log_var)
+
+    def residual_loss_scale(self) -> Tensor:
+        """(chunk, A): the factor that turns an error in normalised absolute action units into one in the
+        offsets' normalised units (action_std / residual_std on the offset joints, 1 elsewhere)."""
+        scale = self.action_std / self.residual_std  # (chunk, A)
+        return torch.where(self.residual_mask.bool(), scale, torch.ones_like(scale))
+
+    @torch.no_grad()
+    def update_residual_stats(self, batch: dict[str, Tensor]) -> None:
+        """Accumulates the offsets (target - current joint state, per chunk step) of one training batch into
+        the running mean and std, during the first ``config.residual_stats_batches`` batches."""
+        if int(self.residual_batches) >= self.config.residual_stats_batches:
+            return
+        actions = batch[ACTION].float() * self.action_std + self.action_mean  # (B, chunk, A) m, rad
+        offset = (actions - batch[OBS_STATE][:, None, :].float()).double()  # (B, chunk, A)
+        valid = torch.ones_like(offset[..., :1])
+        if "action_is_pad" in batch:
+            valid = (~batch["action_is_pad"]).unsqueeze(-1).double()  # (B, chunk, 1)
+        self.residual_sums[0] += valid.sum(0).expand_as(self.residual_sums[0])
+        self.residual_sums[1] += (offset * valid).sum(0)
+        self.residual_sums[2] += (offset.square() * valid).sum(0)
+        n = self.residual_sums[0].clamp_min(1)
+        mean = self.residual_sums[1] / n
+        var = (self.residual_sums[2] / n - mean.square()).clamp_min(0)
+        self.residual_mean.copy_(mean.float())
+        self.residual_std.copy_(var.sqrt().float().clamp_min(self.config.normalization_std_floor))
+        self.residual_batches += 1
 
 
 # --------------------------------------------------------------------------------------------------
 # Augmentation
+
+
+def x_dtype(tokens: list[Tensor]) -> torch.dtype:
+    """The dtype the token list is in (bf16 under CPU autocast), for tokens computed in float32."""
+    return tokens[0].dtype
 
 
 def random_shift(images: Tensor, pad: int, generator: torch.Generator | None = None) -> Tensor:
@@ -474,8 +542,12 @@ class SataPolicy(PreTrainedPolicy):
                 **batch,
                 **{k: random_shift(batch[k], self.config.camera_shift_px) for k in self.model.camera_keys},
             }
+        if self.config.action_residual and self.training:
+            self.model.update_residual_stats(batch)
         actions_hat, (mu, log_var) = self.model(batch)
         abs_err = F.l1_loss(batch[ACTION], actions_hat, reduction="none")  # (B, chunk, A)
+        if self.config.action_residual:  # the loss in the offsets' units (else their precision is not learned)
+            abs_err = abs_err * self.model.residual_loss_scale()  # (B, chunk, A)
         valid = (
             ~batch["action_is_pad"].unsqueeze(-1)
             if "action_is_pad" in batch
