@@ -395,13 +395,14 @@ def _run_collect(args: argparse.Namespace) -> int:
     if args.hold_after_success < 0:
         print(f"error: --hold-after-success {args.hold_after_success}: expected seconds >= 0", file=sys.stderr)
         return 2
+    overrides = {"privileged_state": True} if args.privileged_state else {}
+    if args.hold_after_success:
+        overrides["hold_after_success_s"] = args.hold_after_success
     try:
         root = collect(args.task, args.episodes, args.out, blind=args.blind, repo_id=args.repo_id,
                        seed_start=args.seed_start, camera_video=args.camera_video, progress=not args.no_progress,
                        commit_every=args.commit_every,
-                       env_overrides={**({"privileged_state": True} if args.privileged_state else {}),
-                                      **({"hold_after_success_s": args.hold_after_success}
-                                         if args.hold_after_success else {})} or None,
+                       env_overrides=overrides or None,
                        expert=args.expert)  # fmt: skip
     except (CollectionMismatchError, SeedRangeError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)

@@ -224,7 +224,7 @@ class SataEnv(gym.Env):
         self.robot.step(action)
         self._step += 1
         if self._success_step is not None:  # holding after success: the outcome is fixed
-            self.evaluate()
+            self.evaluate()  # its events are ignored, but a task may advance its own state in it (bulb's thread)
             terminated = not self._holding()
             return self._observation(), 0.0, terminated, False, self._info()
         ev = self.evaluate()

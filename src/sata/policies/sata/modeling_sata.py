@@ -245,8 +245,9 @@ class SataModel(nn.Module):
                 self.keypoint_attn = nn.Conv2d(cam_channels, K, kernel_size=1)  # K attention logits per cell
                 self.keypoint_proj = nn.Linear(2 + cam_channels, D)  # [x, y, attended features] -> D
                 self.keypoint_embed = nn.Embedding(K, D)
-            self.camera_pos_2d = ACTSinusoidalPositionEmbedding2d(D // 2)
-            self._sine_pos_cache: dict[tuple, Tensor] = {}  # (h, w, device) -> (1, D, h, w); not saved
+            if not config.camera_keypoints:  # the grid's 2D sine positions (keypoints carry their own (x, y))
+                self.camera_pos_2d = ACTSinusoidalPositionEmbedding2d(D // 2)
+                self._sine_pos_cache: dict[tuple, Tensor] = {}  # (h, w, device) -> (1, D, h, w); not saved
             self.camera_embed = nn.Embedding(len(self.camera_keys), D)
 
         # Tactile: one token per sensor, always present, with a learned identity embedding per sensor.
@@ -381,7 +382,7 @@ class SataModel(nn.Module):
         pos += [self.token_pos_1d.weight[:, None][i : i + 1] for i in range(len(tokens))]  # (1, 1, D) each
         for i, key in enumerate(self.camera_keys):
             if cfg.camera_keypoints:
-                tokens.append(self._camera_keypoints(batch[key]).to(x_dtype(tokens)))  # (K, B, D)
+                tokens.append(self._camera_keypoints(batch[key]))  # (K, B, D)
                 pos.append((self.keypoint_embed.weight + self.camera_embed.weight[i])[:, None])  # (K, 1, D)
                 continue
             fmap = self._camera_features(batch[key])  # (B, D, h, w)
@@ -436,11 +437,6 @@ class SataModel(nn.Module):
 
 # --------------------------------------------------------------------------------------------------
 # Augmentation
-
-
-def x_dtype(tokens: list[Tensor]) -> torch.dtype:
-    """The dtype the token list is in (bf16 under CPU autocast), for tokens computed in float32."""
-    return tokens[0].dtype
 
 
 def random_shift(images: Tensor, pad: int, generator: torch.Generator | None = None) -> Tensor:
