@@ -14,12 +14,15 @@ from safetensors.torch import save_file
 
 from policy_fixtures import make_batch, make_policy, observation
 
+# torch's own dropout (cpu_fast_dropout=False): the numbers from before the fast dropout, unchanged by it.
 GOLDEN = Path(__file__).parent / "golden" / "sata_cpu_tiny.safetensors"
+# The default (sata.nn.fast_dropout's masks): training loss and gradients differ from GOLDEN (other masks).
+GOLDEN_FAST_DROPOUT = Path(__file__).parent / "golden" / "sata_cpu_tiny_fast_dropout.safetensors"
 
 
-def compute() -> dict[str, torch.Tensor]:
+def compute(fast_dropout: bool = False) -> dict[str, torch.Tensor]:
     torch.set_num_threads(1)
-    policy = make_policy("sata", seed=0)
+    policy = make_policy("sata", seed=0, cpu_fast_dropout=fast_dropout)
     batch = make_batch(policy.config, seed=0)
     policy.train()
     torch.manual_seed(1)  # the cVAE's sample and dropout
@@ -35,5 +38,6 @@ if __name__ == "__main__":
         sys.exit(__doc__)
     sys.path.insert(0, str(Path(__file__).parent))
     GOLDEN.parent.mkdir(exist_ok=True)
-    save_file(compute(), str(GOLDEN))
-    print(f"wrote {GOLDEN}")
+    for path, fast in ((GOLDEN, False), (GOLDEN_FAST_DROPOUT, True)):
+        save_file(compute(fast), str(path))
+        print(f"wrote {path}")

@@ -128,3 +128,77 @@ def test_cpu_dtype_auto_means_bf16_training_of_resnets_only(monkeypatch):
         assert modeling_sata.use_channels_last(resnet) is native
         assert not modeling_sata.use_channels_last(cnn)
     assert make_policy("sata", channels_last=True).model.tactile.channels_last
+
+
+def test_fused_adam_preset_matches_the_python_loop():
+    """The optimizer preset (torch's fused Adam) against torch's loop Adam from the same weights: each step moves
+    every weight by the same amount (to 1e-3 of the step size, lr), and five steps give the same losses. (Weights
+    whose gradient is rounding noise, such as the attention keys' bias, get Adam steps of noise-driven sign, so
+    the runs are compared step by step from equal weights rather than after five steps.)"""
+    from sata.policies.sata.configuration_sata import FusedAdamConfig
+
+    policies = [make_policy("sata", seed=0, dropout=0.0) for _ in range(2)]
+    preset = policies[0].config.get_optimizer_preset()
+    assert isinstance(preset, FusedAdamConfig) and preset.type == "sata_adam"
+    fused = preset.build(policies[0].get_optim_params())
+    assert fused.param_groups[0]["fused"] is True
+    loop = torch.optim.Adam(policies[1].parameters(), lr=preset.lr, betas=preset.betas, eps=preset.eps, foreach=False)
+    batch = make_batch(policies[0].config)
+    losses = []
+    for step in range(5):
+        policies[1].load_state_dict(policies[0].state_dict())  # equal weights before every step
+        before = {n: p.detach().clone() for n, p in policies[0].named_parameters()}
+        step_losses = []
+        for policy, opt in zip(policies, (fused, loop), strict=True):
+            policy.train()
+            torch.manual_seed(step)  # the same cVAE sample in both
+            loss, _ = policy(batch)
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            step_losses.append(loss.item())
+        losses.append(step_losses)
+        for (name, a), b in zip(policies[0].named_parameters(), policies[1].parameters(), strict=True):
+            torch.testing.assert_close(a - before[name], b - before[name], rtol=0, atol=1e-3 * preset.lr, msg=name)
+    torch.testing.assert_close(torch.tensor(losses)[:, 0], torch.tensor(losses)[:, 1], rtol=1e-5, atol=0)
+    assert losses[-1][0] < losses[0][0]  # it trains
+    assert FusedAdamConfig(fused=False).build(policies[1].parameters()).param_groups[0]["fused"] is False
+
+
+def test_vae_cls_only_last_layer_equals_the_full_encoder():
+    """The cVAE encoder evaluated for the CLS query only in its last layer equals LeRobot's ACTEncoder output at
+    position 0, with padded actions masked, in training (no dropout) and evaluation mode, pre- and post-norm."""
+    for pre_norm in (False, True):
+        policy = make_policy("sata", dropout=0.0, pre_norm=pre_norm)
+        model = policy.model
+        C, D = policy.config.chunk_size, policy.config.dim_model
+        g = torch.Generator().manual_seed(0)
+        x = torch.randn(2 + C, 3, D, generator=g)
+        pos = model.vae_encoder_pos_enc.permute(1, 0, 2)  # (2 + chunk, 1, D)
+        pad = torch.zeros(3, 2 + C, dtype=torch.bool)
+        pad[0, -3:] = True
+        for training in (True, False):
+            model.train(training)
+            ref = model.vae_encoder(x, pos_embed=pos, key_padding_mask=pad)[0]  # (B, D)
+            torch.testing.assert_close(model._vae_cls(x, pos, pad), ref, rtol=1e-5, atol=1e-6)
+
+
+@pytest.mark.parametrize("keypoints", [0, 8])
+def test_cameras_through_the_backbone_as_one_batch_equal_one_at_a_time(keypoints):
+    from sata.bench.policy import _batch, _features
+    from sata.policies.sata import SataConfig, SataPolicy
+
+    inputs, outputs, _ = _features("cpu")  # two 64 x 64 cameras
+    torch.manual_seed(0)
+    config = SataConfig(method="vision_only", size="cpu", input_features=dict(inputs), output_features=dict(outputs),
+                        device="cpu", camera_keypoints=keypoints)  # fmt: skip
+    policy = SataPolicy(config)
+    model = policy.model
+    batch = _batch(inputs, 20, outputs["action"].shape[0], 3, "cpu")
+    encode = model._camera_keypoints if keypoints else model._camera_features
+    with torch.no_grad():
+        together = model._all_camera_features(batch)
+        apart = [encode(batch[k]) for k in model.camera_keys]
+    assert len(together) == len(apart) == 2
+    for a, b in zip(together, apart, strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-6)

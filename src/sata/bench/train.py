@@ -14,8 +14,12 @@ shared machine the load changes over minutes, and this spreads the change over a
 Rows:
 
 - ``baseline``: ``sata`` as it trained before this benchmark existed: float32, eager, the camera feature map
-  unpooled (``camera_pool=0``), LeRobot's per-sample PNG decoding (``SATA_FRAME_CACHE=0``) with only the
-  action-chunk fix of ``sata.experiments.train_entry``, ``--num_workers=0`` (the protocol's old setting).
+  unpooled (``camera_pool=0``), torch's dropout (``cpu_fast_dropout=false``), glibc's default malloc
+  (``cpu_malloc_tuning=false``, ``SATA_MALLOC_TUNING=0``), the loop Adam (``optimizer_fused=false``), LeRobot's
+  per-sample PNG decoding (``SATA_FRAME_CACHE=0``) with only the action-chunk fix of
+  ``sata.experiments.train_entry``, ``--num_workers=0`` (the protocol's old setting). The exact rewrites that
+  have no switch (cached sine positions, the cVAE's CLS-only last layer, cameras as one batch, the random
+  shift as one gather, the finiteness check's fast path) run in this row too, so its ratio understates them.
 - one row per method (``sata``, ``tactile_flat``, ...): ``lerobot-train --policy.type=sata`` at the ``cpu``
   preset's current defaults, with the data path a user gets (the frame cache of ``sata.data.cache``) and
   ``--num_workers`` workers.
@@ -52,8 +56,9 @@ ACT_EQUAL_SIZE = {"dim_model": 64, "n_heads": 4, "dim_feedforward": 256, "n_enco
                   "n_decoder_layers": 2, "n_vae_encoder_layers": 2, "chunk_size": 20, "n_action_steps": 10}  # fmt: skip
 # Today's configuration (before this benchmark): the fields whose cpu-preset defaults may change, and the
 # data path.
-BASELINE_POLICY = {"camera_pool": 0, "cpu_dtype": "float32", "channels_last": "false"}
-BASELINE_ENV = {"SATA_FRAME_CACHE": "0"}
+BASELINE_POLICY = {"camera_pool": 0, "cpu_dtype": "float32", "channels_last": False, "cpu_fast_dropout": False,
+                   "cpu_malloc_tuning": False, "optimizer_fused": False}  # fmt: skip
+BASELINE_ENV = {"SATA_FRAME_CACHE": "0", "SATA_MALLOC_TUNING": "0"}
 DEFAULT_METHODS = ("sata", "tactile_flat", "vision_only")
 
 _STEP = re.compile(r"\bstep:\S+ smpl:\S+ .*?\bupdt_s:([\d.]+) data_s:([\d.]+)")
@@ -93,6 +98,11 @@ def _camera_features(root: Path) -> tuple[dict, dict, str]:
     return inputs, outputs, json.dumps(act)
 
 
+def _cli(value) -> str:
+    """A config value as draccus reads it on the command line (booleans in lower case)."""
+    return str(value).lower() if isinstance(value, bool) else str(value)
+
+
 def _row_command(kind: str, method: str, common: list[str], act_inputs: str, workers: int) -> tuple[list[str], dict]:
     # kind: "baseline", "method", "resnet18" (our vision_only with ResNet18), "act" or "act_bf16" (stock ACT)
     """The lerobot-train command line and extra environment of one row."""
@@ -100,7 +110,7 @@ def _row_command(kind: str, method: str, common: list[str], act_inputs: str, wor
         from sata.experiments.protocol import lerobot_train_executable
 
         cmd = [*lerobot_train_executable(), "--policy.type=sata", "--policy.method=sata", "--policy.size=cpu",
-               *[f"--policy.{k}={v}" for k, v in BASELINE_POLICY.items()], "--num_workers=0"]  # fmt: skip
+               *[f"--policy.{k}={_cli(v)}" for k, v in BASELINE_POLICY.items()], "--num_workers=0"]  # fmt: skip
         return cmd + common, dict(BASELINE_ENV)
     if kind in ("act", "act_bf16"):
         amp = ["--policy.use_amp=true"] if kind == "act_bf16" else []
@@ -176,7 +186,7 @@ def _inference(name: str, inputs: dict, outputs: dict, threads: int) -> dict:
                 policy = ACTPolicy(cfg)
             else:
                 method = "sata" if name == "baseline" else name.removesuffix("[resnet18]")
-                over = dict(BASELINE_POLICY, channels_last=False) if name == "baseline" else {}
+                over = dict(BASELINE_POLICY) if name == "baseline" else {}
                 if name.endswith("[resnet18]"):
                     over["backbone"] = "resnet18"
                 cfg = SataConfig(method=method, size="cpu", input_features=dict(inputs), output_features=dict(outputs),

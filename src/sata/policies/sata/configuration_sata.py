@@ -6,11 +6,35 @@ as ``--policy.type=sata``; ``--policy.method`` picks the method and ``--policy.s
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, fields
+from dataclasses import asdict, dataclass, field, fields
 
+import torch
 from lerobot.configs import NormalizationMode, PreTrainedConfig
 from lerobot.configs.types import FeatureType
 from lerobot.optim import AdamConfig
+from lerobot.optim.optimizers import OptimizerConfig
+
+
+@OptimizerConfig.register_subclass("sata_adam")
+@dataclass
+class FusedAdamConfig(AdamConfig):
+    """LeRobot's ``adam`` (same fields, same update rule) built with torch's fused kernel where the parameters'
+    device has one (CPU and CUDA): one kernel for all parameters instead of a Python loop of about ten small
+    operations per parameter tensor (135 tensors at the cpu size: 4.2 ms -> 1.0 ms a step on this machine). The
+    result equals the loop's up to float rounding (tests/test_speed_options.py). ``fused=False``: the loop."""
+
+    fused: bool | None = None  # None: fused where the device supports it
+
+    def build(self, params) -> torch.optim.Optimizer:
+        kwargs = asdict(self)
+        kwargs.pop("grad_clip_norm")
+        fused = kwargs.pop("fused")
+        params = [dict(p, params=list(p["params"])) if isinstance(p, dict) else p for p in params]  # param groups
+        tensors = [t for p in params for t in (p["params"] if isinstance(p, dict) else [p])]
+        if fused is None:
+            fused = bool(tensors) and all(t.device.type in ("cpu", "cuda") and t.is_floating_point() for t in tensors)
+        return torch.optim.Adam(params, **kwargs, fused=fused)
+
 
 # method -> the fields it sets. Every method shares the transformer; only the input representation differs.
 METHODS: dict[str, dict[str, object]] = {
@@ -149,6 +173,16 @@ class SataConfig(PreTrainedConfig):
     # a CPU with native bf16), where it was faster (training and float32 inference); off elsewhere (the narrow
     # CNN in float32 got slower with it).
     channels_last: bool | None = None
+    # Dropout of the transformer layers on the CPU with masks from 15-bit lanes of 64-bit random draws
+    # (sata.nn.fast_dropout): the same drop probability up to 2**-15 (0.1 -> 0.100006) and the same expectation,
+    # at about a third of torch's bernoulli_ cost; the attention weights are not averaged over heads in training
+    # (ACT discards them). Masks are a different random sample than F.dropout's. False: torch's own layers.
+    # Evaluation and other devices are unaffected.
+    cpu_fast_dropout: bool = True
+    # On a CPU, set glibc's malloc to reuse freed large blocks instead of unmapping them (process-wide, once, when
+    # the policy is built; sata.utils.malloc): a step's 4 MiB activations otherwise page-fault afresh every step.
+    # Values unchanged. The environment variable SATA_MALLOC_TUNING=0 also turns it off.
+    cpu_malloc_tuning: bool = True
 
     # Training-time random shift of camera images (DrQ): replicate-pad by this many pixels, crop back at a random
     # offset per sample. None: 4 for the cpu size (small images, networks from scratch), 0 for paper. Tactile
@@ -193,6 +227,9 @@ class SataConfig(PreTrainedConfig):
     # ---- training (the paper: Adam at 1e-4)
     optimizer_lr: float = 1e-4
     optimizer_weight_decay: float = 0.0
+    # The preset optimizer (``sata_adam``, FusedAdamConfig) with torch's fused Adam kernel: None where the device
+    # has one (CPU, CUDA), False for the Python loop (LeRobot's ``adam``). Speed only.
+    optimizer_fused: bool | None = None
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -283,7 +320,8 @@ class SataConfig(PreTrainedConfig):
                 raise ValueError(f"image {key!r} has shape {ft.shape}; expected (C, H, W)")
 
     def get_optimizer_preset(self) -> AdamConfig:
-        return AdamConfig(lr=self.optimizer_lr, weight_decay=self.optimizer_weight_decay)
+        return FusedAdamConfig(lr=self.optimizer_lr, weight_decay=self.optimizer_weight_decay,
+                               fused=self.optimizer_fused)  # fmt: skip
 
     def get_scheduler_preset(self) -> None:
         return None

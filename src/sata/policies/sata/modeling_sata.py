@@ -31,8 +31,10 @@ from torchvision.ops.misc import FrozenBatchNorm2d
 
 from sata.kinematics import SensorKinematics, pose_feature_dim, pose_features
 from sata.nn import FiLM, FourierPoseEncoding
+from sata.nn.fast_dropout import use_fast_dropout
 from sata.policies.sata.configuration_sata import SataConfig
 from sata.robot import bimanual_urdf_path, hand_urdf_path, robot_names
+from sata.utils.malloc import tune_glibc_malloc
 
 # --------------------------------------------------------------------------------------------------
 # The hand
@@ -282,6 +284,8 @@ class SataModel(nn.Module):
         for p in chain(self.encoder.parameters(), self.decoder.parameters()):
             if p.dim() > 1:
                 nn.init.xavier_uniform_(p)
+        if config.cpu_fast_dropout:  # the ACT layers' dropout with cheaper masks on a CPU (sata.nn.fast_dropout)
+            use_fast_dropout(self)
 
     # ----------------------------------------------------------------------------------------------
     def sensor_poses(self, state: Tensor) -> Tensor:
@@ -305,6 +309,44 @@ class SataModel(nn.Module):
         if mu is not None:
             mu, log_var = mu.float(), log_var.float()
         return actions.float(), (mu, log_var)
+
+    def _vae_cls(self, x: Tensor, pos: Tensor, key_padding: Tensor | None) -> Tensor:
+        """The cVAE encoder's output at its CLS token, (B, D), from its input (2 + chunk, B, D): LeRobot's
+        ``ACTEncoder`` with the last layer evaluated for the CLS query only (the other tokens' outputs of that
+        layer are never read), the same computation as ``self.vae_encoder(x, pos, key_padding)[0]`` (a test
+        compares them) at about two thirds of its cost."""
+        layers = self.vae_encoder.layers
+        for layer in layers[:-1]:
+            x = layer(x, pos_embed=pos, key_padding_mask=key_padding)  # (2 + chunk, B, D)
+        last = layers[-1]  # ACTEncoderLayer.forward, restricted to the query at position 0
+        skip = x[:1]  # (1, B, D)
+        if last.pre_norm:
+            x = last.norm1(x)
+        keys = x + pos  # (2 + chunk, B, D)
+        y = last.self_attn(keys[:1], keys, value=x, key_padding_mask=key_padding)[0]  # (1, B, D)
+        y = skip + last.dropout1(y)
+        if last.pre_norm:
+            skip = y
+            y = last.norm2(y)
+        else:
+            y = last.norm1(y)
+            skip = y
+        y = last.linear2(last.dropout(last.activation(last.linear1(y))))
+        y = skip + last.dropout2(y)
+        if not last.pre_norm:
+            y = last.norm2(y)
+        return self.vae_encoder.norm(y)[0]  # (B, D)
+
+    def _all_camera_features(self, batch: dict[str, Tensor]) -> list[Tensor]:
+        """Each camera's features (``_camera_features`` or ``_camera_keypoints``), in ``camera_keys`` order. Cameras
+        of one image size go through the shared backbone as one batch (C, B, ...) -> (C*B, ...): fewer, larger
+        operations, and the same values, since every layer works per image (GroupNorm included)."""
+        encode = self._camera_keypoints if self.config.camera_keypoints else self._camera_features
+        images = [batch[k] for k in self.camera_keys]
+        if len(images) < 2 or len({tuple(x.shape) for x in images}) != 1:
+            return [encode(x) for x in images]
+        out = encode(torch.cat(images, dim=0))  # (C*B, D, h, w), or (K, C*B, D) for keypoints
+        return list(out.chunk(len(images), dim=1 if self.config.camera_keypoints else 0))
 
     def _camera_features(self, image: Tensor) -> Tensor:
         """(B, 3, H, W) -> (B, D, h, w): backbone, optional average pooling to camera_pool x camera_pool, 1x1
@@ -359,11 +401,9 @@ class SataModel(nn.Module):
             if "action_is_pad" in batch:
                 not_pad = torch.zeros(B, 2, dtype=torch.bool, device=state.device)  # CLS and state
                 key_padding = torch.cat([not_pad, batch["action_is_pad"]], dim=1)  # (B, 2 + chunk)
-            out = self.vae_encoder(
-                vae_in.permute(1, 0, 2),
-                pos_embed=self.vae_encoder_pos_enc.permute(1, 0, 2),
-                key_padding_mask=key_padding,
-            )[0]  # (B, D): the CLS token
+            out = self._vae_cls(
+                vae_in.permute(1, 0, 2), self.vae_encoder_pos_enc.permute(1, 0, 2), key_padding
+            )  # (B, D): the CLS token
             latent_params = self.vae_encoder_latent_proj(out)  # (B, 2L)
             mu, log_var = latent_params.chunk(2, dim=-1)  # (B, L) each
             z = mu + log_var.mul(0.5).exp() * torch.randn_like(mu)
@@ -380,12 +420,12 @@ class SataModel(nn.Module):
         if self.use_env_state:
             tokens.append(self.env_state_proj(batch[OBS_ENV_STATE]).unsqueeze(0))  # (1, B, D), normalised
         pos += [self.token_pos_1d.weight[:, None][i : i + 1] for i in range(len(tokens))]  # (1, 1, D) each
-        for i, key in enumerate(self.camera_keys):
+        for i, feats in enumerate(self._all_camera_features(batch)):
             if cfg.camera_keypoints:
-                tokens.append(self._camera_keypoints(batch[key]))  # (K, B, D)
+                tokens.append(feats)  # (K, B, D)
                 pos.append((self.keypoint_embed.weight + self.camera_embed.weight[i])[:, None])  # (K, 1, D)
                 continue
-            fmap = self._camera_features(batch[key])  # (B, D, h, w)
+            fmap = feats  # (B, D, h, w)
             cam_pos = self._camera_sine_pos(fmap) + self.camera_embed.weight[i][None, :, None, None]  # (1, D, h, w)
             tokens.append(fmap.flatten(2).permute(2, 0, 1))  # (h*w, B, D)
             pos.append(cam_pos.flatten(2).permute(2, 0, 1))  # (h*w, 1, D)
@@ -444,15 +484,14 @@ def random_shift(images: Tensor, pad: int, generator: torch.Generator | None = N
     random integer offset in [0, 2 pad] per sample (so each image moves by up to ``pad`` pixels)."""
     if pad == 0:
         return images
-    B, C, H, W = images.shape
+    B, _, H, W = images.shape
     padded = F.pad(images, (pad, pad, pad, pad), mode="replicate")  # (B, C, H + 2p, W + 2p)
     dy = torch.randint(0, 2 * pad + 1, (B,), generator=generator, device=images.device)
     dx = torch.randint(0, 2 * pad + 1, (B,), generator=generator, device=images.device)
-    rows = (dy[:, None] + torch.arange(H, device=images.device))[:, None, :, None]  # (B, 1, H, 1)
-    cols = (dx[:, None] + torch.arange(W, device=images.device))[:, None, None, :]  # (B, 1, 1, W)
-    b = torch.arange(B, device=images.device)[:, None, None, None]
-    c = torch.arange(C, device=images.device)[None, :, None, None]
-    return padded[b, c, rows, cols]  # (B, C, H, W)
+    # Every (H, W) window of the padded image as a view, then one gather of the chosen window per sample (the
+    # same values as indexing rows and columns per pixel, in one copy of B*C*H*W elements).
+    windows = padded.unfold(2, H, 1).unfold(3, W, 1)  # (B, C, 2p + 1, 2p + 1, H, W), a view
+    return windows[torch.arange(B, device=images.device), :, dy, dx]  # (B, C, H, W)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -470,6 +509,8 @@ class SataPolicy(PreTrainedPolicy):
         super().__init__(config)
         config.validate_features()
         self.config = config
+        if config.cpu_malloc_tuning and (config.device is None or str(config.device).startswith("cpu")):
+            tune_glibc_malloc()  # process-wide, once: the allocator reuses a step's large blocks (sata.utils.malloc)
         mean = std = None
         if dataset_stats and OBS_STATE in dataset_stats:
             mean = torch.as_tensor(dataset_stats[OBS_STATE]["mean"], dtype=torch.float32)
@@ -507,7 +548,12 @@ class SataPolicy(PreTrainedPolicy):
             raise KeyError(f"batch lacks {missing}; it has: {sorted(batch)}")
         for key in required:
             value = batch[key]
-            if torch.is_tensor(value) and value.is_floating_point() and not torch.isfinite(value).all():
+            # Fast path: a finite sum means every element is finite (NaN and inf propagate); a sum that is not
+            # finite is either a bad element or an overflow of large finite values, which the full check tells.
+            if (
+                torch.is_tensor(value) and value.is_floating_point() and not torch.isfinite(value.sum())
+                and not torch.isfinite(value).all()
+            ):  # fmt: skip
                 raise ValueError(f"{key!r} contains NaN or infinite values")
         width = batch[OBS_STATE].shape[-1]
         if width != self.config.robot_state_feature.shape[0]:
