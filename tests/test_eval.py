@@ -56,3 +56,15 @@ def test_stock_act_checkpoint_evaluates(act_checkpoint, tmp_path):
     assert [v.name for v in videos] == [f"usb_insert_seed{records[0]['seed']}.mp4"]
     with av.open(str(videos[0])) as container:
         assert sum(1 for _ in container.decode(video=0)) == 16
+
+
+def test_collection_seeds_diagnostic_rolls_out_the_demonstrations_initial_states(act_checkpoint):
+    """``seed_range="collection"`` (``sata eval --collection-seeds``): the episodes start from the seeds the
+    demonstrations were recorded from, and the JSON says so."""
+    data, out = act_checkpoint
+    result = evaluate(out, "usb_insert", 2, env_overrides={"episode_s": 0.2}, seed_range="collection")
+    seeds = [r["seed"] for r in result["episode_records"]]
+    assert result["seed_range"] == "collection" and [seed_kind(s) for s in seeds] == ["collection"] * 2
+    assert set(seeds) == set(load_collection_metadata(data)["collection_seeds"][:2])
+    with pytest.raises(ValueError, match="known: evaluation, collection"):
+        evaluate(out, "usb_insert", 1, seed_range="training")

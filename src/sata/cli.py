@@ -301,6 +301,9 @@ def _eval_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--task", required=True, help="a registered task (sata.envs.TASKS)")
     p.add_argument("--episodes", type=int, default=50, help="episodes, on evaluation seeds")
     p.add_argument("--seed-start", type=int, default=0, help="offset into the evaluation seeds")
+    p.add_argument("--collection-seeds", action="store_true",
+                   help="roll out on the collection (training) seeds instead: how well the policy reproduces its "
+                        "own demonstrations' initial states (a diagnostic, not a result)")  # fmt: skip
     p.add_argument("--workers", type=int, default=1, help="processes (one policy and environment each)")
     p.add_argument("--json", help="write the summary and per-episode records here (atomically)")
     p.add_argument("--video", metavar="DIR", help="write mp4s (cameras + tactile) of the first episodes here")
@@ -326,7 +329,8 @@ def _run_eval(args: argparse.Namespace) -> int:
         print(f"error: {e}", file=sys.stderr)
         return 2
     result = evaluate(args.policy, args.task, args.episodes, workers=args.workers, seed_start=args.seed_start,
-                      video_dir=args.video, n_videos=args.videos, device=args.device, inference=inference)  # fmt: skip
+                      video_dir=args.video, n_videos=args.videos, device=args.device, inference=inference,
+                      seed_range="collection" if args.collection_seeds else "evaluation")  # fmt: skip
     print(format_summary(result))
     if args.json:
         from sata.utils.io import atomic_write_json

@@ -151,16 +151,22 @@ def evaluate(
     device: str = "cpu",
     env_overrides: dict | None = None,
     inference: dict | None = None,
+    seed_range: str = "evaluation",
 ) -> dict:
     """Rolls the policy out on ``episodes`` evaluation seeds; returns the summary and per-episode records.
-    ``inference``: ``inference_settings(...)`` overrides of the checkpoint's chunk execution."""
-    from sata.data.seeds import evaluation_seeds
+    ``inference``: ``inference_settings(...)`` overrides of the checkpoint's chunk execution. ``seed_range``
+    "collection" rolls out on the collection seeds instead (the initial states demonstrations are recorded
+    from): a diagnostic of how well a policy reproduces its own training episodes, never a result."""
+    from sata.data.seeds import collection_seeds, evaluation_seeds
     from sata.envs import task_class
 
     task_class(task)  # an unknown task lists the known ones
+    ranges = {"evaluation": evaluation_seeds, "collection": collection_seeds}
+    if seed_range not in ranges:
+        raise ValueError(f"unknown seed_range {seed_range!r}; known: {', '.join(ranges)}")
     path = resolve_checkpoint(policy_path)
     config = json.loads((path / "config.json").read_text())
-    seeds = evaluation_seeds(episodes, start=seed_start)
+    seeds = ranges[seed_range](episodes, start=seed_start)
     video_seeds = set(seeds[:n_videos]) if video_dir is not None else set()
     workers = max(1, min(workers, len(seeds)))
     inference = inference or {}
@@ -180,6 +186,7 @@ def evaluate(
         "policy_method": config.get("method"),
         "episodes": len(records),
         "seeds": [seeds[0], seeds[-1]] if seeds else [],
+        "seed_range": seed_range,
         "env_overrides": env_overrides or {},
         "inference": {k: inference.get(k, config.get(k)) for k in INFERENCE_KEYS},
         "wall_s": time.perf_counter() - t0,
@@ -198,7 +205,8 @@ def format_summary(result: dict) -> str:
             f"episodes: SR {result['success_rate']:.2f} [{lo:.2f}, {hi:.2f}]  FC "
             f"{result['first_contact_success_rate']:.2f} [{flo:.2f}, {fhi:.2f}]  time {time_s}"
             + (f"  progress {result['progress']:.2f}" if "progress" in result else "")
-            + (f"  [inference {_inference_text(result['inference'])}]" if result.get("inference") else ""))  # fmt: skip
+            + (f"  [inference {_inference_text(result['inference'])}]" if result.get("inference") else "")
+            + ("  [on collection seeds: a fit diagnostic]" if result.get("seed_range") == "collection" else ""))  # fmt: skip
 
 
 def _inference_text(inference: dict) -> str:
