@@ -206,7 +206,7 @@ def format_summary(result: dict) -> str:
             f"{result['first_contact_success_rate']:.2f} [{flo:.2f}, {fhi:.2f}]  time {time_s}"
             + (f"  progress {result['progress']:.2f}" if "progress" in result else "")
             + (f"  [inference {_inference_text(result['inference'])}]" if result.get("inference") else "")
-            + ("  [on collection seeds: a fit diagnostic]" if result.get("seed_range") == "collection" else ""))  # fmt: skip
+            + ("  [collection seeds: a diagnostic]" if result.get("seed_range") == "collection" else ""))  # fmt: skip
 
 
 def _inference_text(inference: dict) -> str:
