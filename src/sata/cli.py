@@ -575,7 +575,7 @@ def _ladder_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--seeds", nargs="+", type=int, default=[0], help="training seeds")
     p.add_argument("--demos", type=int, help="demonstrations (default: the cpu preset's)")
-    p.add_argument("--steps", type=int, help="training steps (default: the cpu preset's)")
+    p.add_argument("--steps", type=int, help="training steps (default: the cpu preset's 20 epochs)")
     p.add_argument("--checkpoints", type=int, default=4, help="checkpoints per run, each evaluated in rung 2")
     p.add_argument("--eval-episodes", type=int, default=20, help="episodes per evaluation")
     p.add_argument(

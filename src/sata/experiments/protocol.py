@@ -18,9 +18,9 @@ interrupted training resumes from its last checkpoint (``lerobot-train --resume=
 without one, restarts from scratch. Runs share nothing but the dataset, so ``--only`` and ``--shard i/n``
 spread them over processes or machines.
 
-Presets (``PRESETS``): ``paper`` is the paper's recipe; ``cpu`` scales the data and epochs down to fit two CPU
-cores; ``demo`` is the 15-minute demonstration of ``sata demo``. Every preset states what it scales down, and
-the tables repeat it.
+Presets (``PRESETS``): ``paper`` is the paper's recipe; ``cpu`` keeps its data and epochs and scales the policy
+down to fit two CPU cores; ``demo`` is the 15-minute demonstration of ``sata demo``. Every preset states what it
+scales down, and the tables repeat it.
 """
 
 from __future__ import annotations
@@ -92,14 +92,15 @@ PRESETS: dict[str, Preset] = {
     "paper": Preset("paper", "paper", demos=200, epochs=20, batch_size=64, lr=1e-4, seeds=(0, 1, 2),
                     eval_episodes=20, device="cuda"),
     # The recipe docs/results.md measured on card_slide: the observed expert, 0.5 s recorded past each success,
-    # 200 demonstrations, 3,000 steps, the cpu-size policy (chunks predicted as offsets from the state), 20
-    # evaluation episodes with temporal ensembling.
-    "cpu": Preset("cpu", "cpu", demos=200, epochs=0, batch_size=64, lr=1e-4, seeds=(0, 1, 2), eval_episodes=20,
-                  steps=3000, expert="auto", privileged_state=True, hold_after_success_s=0.5,
+    # 200 demonstrations, the paper's 20 epochs (rung 0 rose from 35 % at 3,000 steps, 5 epochs, to 80 % at
+    # 12,000, 20 epochs), the cpu-size policy (chunks predicted as offsets from the state), 20 evaluation
+    # episodes with temporal ensembling.
+    "cpu": Preset("cpu", "cpu", demos=200, epochs=20, batch_size=64, lr=1e-4, seeds=(0, 1, 2), eval_episodes=20,
+                  expert="auto", privileged_state=True, hold_after_success_s=0.5,
                   inference={"n_action_steps": 1, "temporal_ensemble_coeff": 0.01},
-                  scaled_down="3,000 training steps instead of 20 epochs (about 5 epochs of 200 card_slide "
-                  "demonstrations), the cpu-size policy (narrow CNNs, width 64, 2+2 layers, chunks of 20 predicted "
-                  "as offsets from the joint state), temporal ensembling (0.01) in evaluation"),
+                  scaled_down="the cpu-size policy (narrow CNNs on 64x64 cameras and 16x16 pads, width 64, 2+2 "
+                  "layers, chunks of 20 predicted as offsets from the joint state), temporal ensembling (0.01) in "
+                  "evaluation"),
     "demo": Preset("demo", "cpu", demos=16, epochs=0, batch_size=32, lr=1e-4, seeds=(0,), eval_episodes=5,
                    steps=200, tasks=("usb_insert",), methods=("sata", "vision_only"), n_videos=1, checkpoints=1,
                    scaled_down="usb_insert only, sata and vision_only, 16 demonstrations, 200 training steps at "
