@@ -37,11 +37,11 @@ def quantised_p(p: float) -> float:
     return round(p * _LANE_MAX) / _LANE_MAX
 
 
-def keep_mask(shape: torch.Size, p: float, device: torch.device | str = "cpu", generator=None) -> Tensor:
+def keep_mask(shape: torch.Size, p: float, device: torch.device | str = "cpu") -> Tensor:
     """A bool mask of ``shape``: each element True (kept) with probability ``1 - quantised_p(p)``."""
     numel = math.prod(shape)
     # torch's random_() on int64 fills [0, 2**63): the low 15 bits of every 16-bit lane are uniform.
-    draws = torch.empty((numel + 3) // 4, dtype=torch.int64, device=device).random_(generator=generator)
+    draws = torch.empty((numel + 3) // 4, dtype=torch.int64, device=device).random_()
     lanes = draws.view(torch.int16)  # (4 * ceil(numel / 4),)
     if lanes.numel() != numel:
         lanes = lanes[:numel]

@@ -98,13 +98,17 @@ def use_cpu_bf16(config: SataConfig, device: torch.device, training: bool) -> bo
     return training and config.backbone.startswith("resnet") and cpu_has_native_bf16()
 
 
+def on_cpu(config: SataConfig) -> bool:
+    """Whether the policy runs on the CPU (``config.device`` unset or "cpu")."""
+    return config.device is None or str(config.device).startswith("cpu")
+
+
 def use_channels_last(config: SataConfig) -> bool:
     """``config.channels_last`` resolved (None: on for a ResNet camera backbone trained in bf16 on this CPU)."""
     if config.channels_last is not None:
         return config.channels_last
-    on_cpu = config.device is None or str(config.device).startswith("cpu")
     bf16 = config.cpu_dtype == "bfloat16" or (config.cpu_dtype == "auto" and cpu_has_native_bf16())
-    return on_cpu and bf16 and config.backbone.startswith("resnet")
+    return on_cpu(config) and bf16 and config.backbone.startswith("resnet")
 
 
 def make_backbone(name: str, in_channels: int, cnn_width: int, pretrained: str | None) -> tuple[nn.Module, int]:
@@ -420,12 +424,11 @@ class SataModel(nn.Module):
         if self.use_env_state:
             tokens.append(self.env_state_proj(batch[OBS_ENV_STATE]).unsqueeze(0))  # (1, B, D), normalised
         pos += [self.token_pos_1d.weight[:, None][i : i + 1] for i in range(len(tokens))]  # (1, 1, D) each
-        for i, feats in enumerate(self._all_camera_features(batch)):
+        for i, fmap in enumerate(self._all_camera_features(batch)):  # (B, D, h, w), or (K, B, D) keypoints
             if cfg.camera_keypoints:
-                tokens.append(feats)  # (K, B, D)
+                tokens.append(fmap)  # (K, B, D)
                 pos.append((self.keypoint_embed.weight + self.camera_embed.weight[i])[:, None])  # (K, 1, D)
                 continue
-            fmap = feats  # (B, D, h, w)
             cam_pos = self._camera_sine_pos(fmap) + self.camera_embed.weight[i][None, :, None, None]  # (1, D, h, w)
             tokens.append(fmap.flatten(2).permute(2, 0, 1))  # (h*w, B, D)
             pos.append(cam_pos.flatten(2).permute(2, 0, 1))  # (h*w, 1, D)
@@ -509,7 +512,7 @@ class SataPolicy(PreTrainedPolicy):
         super().__init__(config)
         config.validate_features()
         self.config = config
-        if config.cpu_malloc_tuning and (config.device is None or str(config.device).startswith("cpu")):
+        if config.cpu_malloc_tuning and on_cpu(config):
             tune_glibc_malloc()  # process-wide, once: the allocator reuses a step's large blocks (sata.utils.malloc)
         mean = std = None
         if dataset_stats and OBS_STATE in dataset_stats:
