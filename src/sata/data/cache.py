@@ -14,7 +14,10 @@ LeRobot's ``DatasetReader``, so it pickles to spawned workers by reference to th
 reads the other columns straight from Arrow without touching the image columns, converts the cached image
 exactly as ``ToTensor`` does (``uint8 -> float32, / 255``, HWC -> CHW) and otherwise follows LeRobot's
 ``get_item`` step by step (delta-timestamp queries, padding, videos, image transforms, depth units, task).
-``tests/test_frame_cache.py`` checks that every sample is LeRobot's own, bit for bit.
+The numeric columns (state, action, indices, timestamps) are held as tensors too (``build_column_cache``, a few
+MB), so a sample does not go through ``datasets``' row formatting at all: 2.2 -> 1.1 ms a sample (640 random
+samples with a 20-step action chunk, one core, session 5); what is left is mostly converting the seven images to
+float. ``tests/test_frame_cache.py`` checks that every sample is LeRobot's own, bit for bit.
 
 How it is switched on. Importing ``lerobot_policy_sata`` (LeRobot imports it at the start of every CLI, to
 register ``--policy.type=sata``) calls ``install_lerobot_hook()``: LeRobot's ``make_dataset`` then attaches the
@@ -144,6 +147,34 @@ def build_frame_cache(hf_dataset, keys: list[str]) -> dict[str, torch.Tensor]:
     return cache
 
 
+def build_column_cache(hf_dataset, skip: set[str]) -> dict[str, torch.Tensor]:
+    """key -> (N, ...) tensor of every numeric column of ``hf_dataset`` not in ``skip`` (scalars and fixed-width
+    lists of numbers, no nulls), in the column's Arrow dtype. Other columns (strings, nested, nullable) are left
+    out and read from ``datasets`` as before."""
+    table = hf_dataset.data
+    n = table.num_rows
+    out: dict[str, torch.Tensor] = {}
+    for key in hf_dataset.column_names:
+        if key in skip:
+            continue
+        values = arrow_rows(table, key, list(range(n)))
+        if values is None or values.dtype == object:
+            continue
+        out[key] = torch.from_numpy(np.array(values))  # a copy: Arrow's buffers are read-only
+    return out
+
+
+def _as_torch_tensor(column: torch.Tensor, idx: int) -> torch.Tensor:
+    """Row ``idx`` of a cached column as ``datasets``' torch formatting gives it (``torch.tensor`` of the Python
+    value: floats as float32, integers as int64, booleans as bool), a fresh tensor."""
+    v = column[idx]
+    if v.is_floating_point():
+        return v.to(torch.float32, copy=True)
+    if v.dtype == torch.bool:
+        return v.clone()
+    return v.to(torch.int64, copy=True)
+
+
 def _mode() -> str:
     mode = os.environ.get(ENV, "auto").strip().lower()
     return {"": "auto", "true": "1", "on": "1", "yes": "1", "false": "0", "off": "0", "no": "0"}.get(mode, mode)
@@ -180,13 +211,15 @@ def attach_frame_cache(dataset, max_bytes: int | None = None, force: bool = Fals
     t0 = time.perf_counter()
     try:
         cache = build_frame_cache(reader.hf_dataset, keys)
-        for t in cache.values():
+        columns = build_column_cache(reader.hf_dataset, set(keys))
+        for t in (*cache.values(), *columns.values()):
             t.share_memory_()  # before the DataLoader's workers start: one copy for all of them
     except (ValueError, RuntimeError, OSError) as e:
         log.warning("frame cache: not cached (%s)", e)
         return False
     reader.__class__ = CachedDatasetReader
     reader._frame_cache = cache
+    reader._column_cache = columns
     reader._rest_view = None
     log.info("frame cache: %d frames x %d images decoded once in %.1f s (%.0f MB, shared memory)",
              dataset.num_frames, len(keys), time.perf_counter() - t0, size / 2**20)  # fmt: skip
@@ -201,6 +234,7 @@ def _make_reader_class():
         """LeRobot's ``DatasetReader`` serving images from ``_frame_cache`` (see ``attach_frame_cache``)."""
 
         _frame_cache: dict[str, torch.Tensor]
+        _column_cache: dict[str, torch.Tensor]  # the numeric columns (build_column_cache)
         _rest_view = None
 
         def __getstate__(self):
@@ -209,14 +243,18 @@ def _make_reader_class():
             return state
 
         def _row(self, idx: int) -> dict:
-            """``hf_dataset[idx]`` without decoding the cached image columns."""
+            """``hf_dataset[idx]`` without decoding the cached image columns; the cached numeric columns are
+            indexed in memory (``datasets``' row formatting cost about 1 ms a sample)."""
             if self._rest_view is None:
                 names = self.hf_dataset.column_names
-                rest = [c for c in names if c not in self._frame_cache]
-                self._rest_view = (self.hf_dataset.with_transform(hf_transform_to_torch, columns=rest), names)
+                rest = [c for c in names if c not in self._frame_cache and c not in self._column_cache]
+                view = self.hf_dataset.with_transform(hf_transform_to_torch, columns=rest) if rest else None
+                self._rest_view = (view, names)
             view, names = self._rest_view
-            row = view[idx]
-            return {k: (_image_to_float(self._frame_cache[k][idx]) if k in self._frame_cache else row[k])
+            row = view[idx] if view is not None else {}
+            frames, columns = self._frame_cache, self._column_cache
+            return {k: (_image_to_float(frames[k][idx]) if k in frames else
+                        _as_torch_tensor(columns[k], idx) if k in columns else row[k])
                     for k in names}  # fmt: skip
 
         def _query_hf_dataset(self, query_indices: dict[str, list[int]]) -> dict:
@@ -233,7 +271,19 @@ def _make_reader_class():
                     out.update(DatasetReader._query_hf_dataset(reader, other))
                 return out
 
-            return query_hf_dataset_fast(self, query_indices, images_or_lerobot)
+            # Cached numeric columns: one index of the in-memory tensor, the values and dtype that
+            # query_hf_dataset_fast reads from Arrow.
+            cached, rest = {}, {}
+            to_rel = self._absolute_to_relative_idx
+            for key, q_idx in query_indices.items():
+                if key in self._column_cache and key not in self._meta.video_keys:
+                    rows = q_idx if to_rel is None else [to_rel[i] for i in q_idx]
+                    cached[key] = self._column_cache[key][torch.as_tensor(rows, dtype=torch.long)]
+                else:
+                    rest[key] = q_idx
+            if rest:
+                cached.update(query_hf_dataset_fast(self, rest, images_or_lerobot))
+            return cached
 
         def get_item(self, idx) -> dict:
             """LeRobot 0.6.1's ``DatasetReader.get_item`` with the row read by ``_row``."""

@@ -52,7 +52,7 @@ from sata.envs.base import SataEnv, TaskConfig, TaskEvents
 from sata.envs.experts import PoseServoExpert
 from sata.envs.grasp import hand_q
 from sata.robot import ARM_JOINTS, ROBOT_JOINTS
-from sata.sim.robot import PAD_CONTACT
+from sata.sim.robot import PAD_CONTACT, _look_quat
 
 CARD_HALF_M = (0.044, 0.0315, 0.0003)
 CARD_GAP_M = 0.0002  # between the deck's top and the card's bottom
@@ -97,6 +97,15 @@ class CardSlideConfig(TaskConfig):
     card_damping: float = 0.02  # N m s / rad
     card_mass_kg: float = 0.002
     card_mu: float = 1.0  # pad-card sliding friction
+    # The head camera. "across": fixed in the world across the table from the arm, looking down at the deck's
+    # nominal centre from ``head_camera_distance_m`` at ``head_camera_elevation_deg`` with a ``head_camera_fovy_deg``
+    # field of view (about 4 mm per pixel at 64 x 64), so the deck's position and yaw are in view before the hand
+    # covers it. "palm": the robot's default camera behind the arm, tracking the palm; from there the arm's base
+    # marker and the hand hide the deck (docs/envs.md), the camera of the datasets recorded before session 5.
+    head_camera: str = "across"
+    head_camera_distance_m: float = 0.45
+    head_camera_elevation_deg: float = 50.0
+    head_camera_fovy_deg: float = 30.0
 
 
 class CardSlideEnv(SataEnv):
@@ -106,6 +115,17 @@ class CardSlideEnv(SataEnv):
 
     def add_objects(self, spec: mujoco.MjSpec) -> None:
         c = self.config  # set before the robot's spec is built
+        if c.head_camera == "across":
+            target = np.array([*DECK_NOMINAL_XY_M, TABLE_TOP_M + c.deck_height_m])
+            el = math.radians(c.head_camera_elevation_deg)
+            pos = target + c.head_camera_distance_m * np.array([math.cos(el), 0.0, math.sin(el)])  # +x: across
+            head = spec.camera("head")
+            head.mode = mujoco.mjtCamLight.mjCAMLIGHT_FIXED
+            head.pos = pos.tolist()
+            head.quat = _look_quat(forward=target - pos, up=(0.0, 0.0, 1.0))
+            head.fovy = c.head_camera_fovy_deg
+        elif c.head_camera != "palm":
+            raise ValueError(f"card_slide: unknown head_camera {c.head_camera!r}; known: 'across', 'palm'")
         table = spec.worldbody.add_geom(name="table", type=mujoco.mjtGeom.mjGEOM_BOX, pos=[0.3, 0, TABLE_TOP_M / 2],
                                         size=[0.25, 0.3, TABLE_TOP_M / 2], rgba=[0.55, 0.4, 0.3, 1])  # fmt: skip
         table.friction = [0.5, 0.005, 0.0001]
