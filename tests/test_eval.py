@@ -3,9 +3,11 @@ tasks, rolled out on evaluation seeds (disjoint from the dataset's collection se
 
 from __future__ import annotations
 
+import contextlib
 import os
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import av
@@ -68,3 +70,46 @@ def test_collection_seeds_diagnostic_rolls_out_the_demonstrations_initial_states
     assert set(seeds) == set(load_collection_metadata(data)["collection_seeds"][:2])
     with pytest.raises(ValueError, match="known: evaluation, collection"):
         evaluate(out, "usb_insert", 1, seed_range="training")
+
+
+def _with_step(checkpoint: Path, tmp_path: Path, step: dict) -> Path:
+    """A copy of ``checkpoint`` with ``step`` appended to its policy_preprocessor.json."""
+    import json
+    import shutil
+
+    bad = tmp_path / "bad_checkpoint"
+    shutil.copytree(checkpoint, bad)
+    spec = json.loads((bad / "policy_preprocessor.json").read_text())
+    spec["steps"].append(step)
+    (bad / "policy_preprocessor.json").write_text(json.dumps(spec))
+    return bad
+
+
+def test_a_checkpoint_cannot_name_code_to_run(act_checkpoint, tmp_path):
+    from lerobot.processor import PolicyProcessorPipeline
+
+    from sata.eval.rollout import load_policy
+    from sata.utils.safe_checkpoint import UnsafeCheckpointError, check_processor_files
+
+    _, out = act_checkpoint
+    good = resolve_checkpoint(out)
+    check_processor_files(good)  # LeRobot's own steps pass
+    marker = tmp_path / "ran"
+    bad = _with_step(good, tmp_path, {"class": "subprocess.Popen", "config": {"args": ["touch", str(marker)]}})
+    # The hazard, as LeRobot 0.6.1 has it: its loader imports and calls the named class.
+    with contextlib.suppress(Exception):  # Popen is not a processor step: LeRobot fails, after running it
+        PolicyProcessorPipeline.from_pretrained(str(bad), config_filename="policy_preprocessor.json")
+    for _ in range(50):  # the child process may take a moment
+        if marker.exists():
+            break
+        time.sleep(0.1)
+    assert marker.exists(), "LeRobot's loader no longer runs the named class: this test's premise changed"
+    marker.unlink()
+    # Ours refuses before anything is imported, naming the file and the step.
+    with pytest.raises(
+        UnsafeCheckpointError, match=r"policy_preprocessor.json: step \d+ names the class 'subprocess.Popen'"
+    ):
+        load_policy(bad)
+    assert not marker.exists()
+    with pytest.raises(UnsafeCheckpointError, match="registry entry 'no_such_step'"):
+        check_processor_files(_with_step(good, tmp_path / "b", {"registry_name": "no_such_step", "config": {}}))

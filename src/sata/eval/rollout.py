@@ -64,8 +64,10 @@ def load_policy(path: str | Path, device: str = "cpu", inference: dict | None = 
     from lerobot.policies.factory import get_policy_class, make_pre_post_processors
 
     import lerobot_policy_sata  # noqa: F401  (registers the sata policy type with LeRobot)
+    from sata.utils.safe_checkpoint import check_processor_files
 
     path = resolve_checkpoint(path)
+    check_processor_files(path)  # before LeRobot imports any class the processor files name
     config = PreTrainedConfig.from_pretrained(path)
     config.device = device
     for key, value in (inference or {}).items():
