@@ -113,3 +113,51 @@ def test_a_checkpoint_cannot_name_code_to_run(act_checkpoint, tmp_path):
     assert not marker.exists()
     with pytest.raises(UnsafeCheckpointError, match="registry entry 'no_such_step'"):
         check_processor_files(_with_step(good, tmp_path / "b", {"registry_name": "no_such_step", "config": {}}))
+
+
+def test_bad_checkpoints_and_arguments_get_one_clear_error(act_checkpoint, tmp_path):
+    import json
+    import shutil
+
+    from sata.eval.rollout import check_checkpoint
+
+    data, out = act_checkpoint
+    good = resolve_checkpoint(out)
+    assert check_checkpoint(good, "usb_insert") == []
+    # Trained on usb_insert's dataset, evaluated on card_slide (the same observation keys): a warning.
+    (warning,) = check_checkpoint(good, "card_slide")
+    assert f"trained on a dataset of 'usb_insert' ({data})" in warning and "evaluated on 'card_slide'" in warning
+    with pytest.raises(FileNotFoundError, match="no LeRobot policy checkpoint"):
+        check_checkpoint(tmp_path / "nothing_here", "usb_insert")
+    with pytest.raises(ValueError, match="episodes must be >= 1, got 0"):
+        evaluate(out, "usb_insert", 0)
+
+    def broken(name: str, edit) -> Path:
+        copy = tmp_path / name
+        shutil.copytree(good, copy)
+        edit(copy)
+        return copy
+
+    weights = broken("weights", lambda c: (c / "model.safetensors").write_bytes(b"\x00" * 7))
+    with pytest.raises(ValueError, match=r"weights/model.safetensors: not a readable safetensors file"):
+        check_checkpoint(weights, "usb_insert")
+    config = broken("config", lambda c: (c / "config.json").write_text("{not json"))
+    with pytest.raises(ValueError, match=r"config/config.json: not a LeRobot policy config"):
+        check_checkpoint(config, "usb_insert")
+
+    def narrow_state(c: Path) -> None:
+        cfg = json.loads((c / "config.json").read_text())
+        cfg["input_features"]["observation.state"]["shape"] = [27]
+        (c / "config.json").write_text(json.dumps(cfg))
+
+    mismatch = r"observation.state: the policy expects shape \(27,\), usb_insert gives \(28,\)"
+    with pytest.raises(ValueError, match=mismatch):
+        check_checkpoint(broken("width", narrow_state), "usb_insert")
+    # The command line: one line on stderr, exit status 2, no traceback.
+    cli = [sys.executable, "-m", "sata.cli", "eval", "--task", "usb_insert"]
+    for policy, episodes, message in [(tmp_path / "nothing_here", "2", "no LeRobot policy checkpoint"),
+                                      (good, "0", "episodes must be >= 1"),
+                                      (weights, "2", "not a readable safetensors file")]:  # fmt: skip
+        r = subprocess.run([*cli, "--policy", str(policy), "--episodes", episodes], capture_output=True, text=True,
+                           timeout=300, check=False)  # fmt: skip
+        assert r.returncode == 2 and message in r.stderr and "Traceback" not in r.stderr, r.stderr[-2000:]

@@ -328,9 +328,15 @@ def _run_eval(args: argparse.Namespace) -> int:
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    result = evaluate(args.policy, args.task, args.episodes, workers=args.workers, seed_start=args.seed_start,
-                      video_dir=args.video, n_videos=args.videos, device=args.device, inference=inference,
-                      seed_range="collection" if args.collection_seeds else "evaluation")  # fmt: skip
+    try:
+        result = evaluate(args.policy, args.task, args.episodes, workers=args.workers, seed_start=args.seed_start,
+                          video_dir=args.video, n_videos=args.videos, device=args.device, inference=inference,
+                          seed_range="collection" if args.collection_seeds else "evaluation")  # fmt: skip
+    except (FileNotFoundError, ValueError) as e:  # a bad checkpoint or argument: one line, no traceback
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    for warning in result.get("warnings", []):
+        print(f"warning: {warning}", file=sys.stderr)
     print(format_summary(result))
     if args.json:
         from sata.utils.io import atomic_write_json

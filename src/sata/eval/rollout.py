@@ -37,6 +37,74 @@ def resolve_checkpoint(path: str | Path) -> Path:
                             + ", ".join(str(c) for c in candidates))  # fmt: skip
 
 
+def check_checkpoint(path: str | Path, task: str, env_overrides: dict | None = None) -> list[str]:
+    """Checks a checkpoint before any rollout; returns warnings, raises for what cannot work.
+
+    Raises ``FileNotFoundError`` (no checkpoint there), ``ValueError`` naming the file for a ``config.json`` that
+    is not JSON or weights that are not a readable safetensors file, ``UnsafeCheckpointError`` for processor
+    files that name code (``sata.utils.safe_checkpoint``), and ``ValueError`` listing every input the policy
+    reads that the task's observation lacks or gives with another shape. Warns when ``train_config.json``
+    records a dataset of another task (or another head camera) than the one evaluated."""
+    from safetensors import safe_open
+
+    from sata.envs import make
+    from sata.utils.safe_checkpoint import check_processor_files
+
+    path = resolve_checkpoint(path)
+    check_processor_files(path)
+    try:
+        config = json.loads((path / "config.json").read_text())
+        features = config["input_features"]
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError, KeyError, TypeError) as e:
+        raise ValueError(f"{path / 'config.json'}: not a LeRobot policy config ({type(e).__name__}: {e})") from e
+    weights = path / "model.safetensors"
+    try:
+        with safe_open(str(weights), framework="pt") as f:
+            f.keys()
+    except Exception as e:  # safetensors raises its own error types for a truncated or corrupt header
+        raise ValueError(f"{weights}: not a readable safetensors file ({type(e).__name__}: {e})") from e
+    overrides = dict(env_overrides or {})
+    if ENV_STATE_KEY in features:
+        overrides.setdefault("privileged_state", True)
+    env = make(task, **overrides)
+    space = env.observation_space
+    problems = []
+    for key, feature in features.items():
+        want = tuple(feature.get("shape", ()))
+        if key not in space.spaces:
+            problems.append(f"{key} (not observed by {task})")
+            continue
+        have = tuple(space[key].shape)
+        if len(have) == 3 and space[key].dtype == np.uint8:
+            have = (have[2], have[0], have[1])  # (H, W, C) image -> (C, H, W) as the policy reads it
+        if have != want:
+            problems.append(f"{key}: the policy expects shape {want}, {task} gives {have}")
+    env.close()
+    if problems:
+        raise ValueError(f"{path}: the policy does not fit {task}'s observations: " + "; ".join(problems)
+                         + f". {task} observes: {', '.join(space.spaces)}")  # fmt: skip
+    warnings = []
+    try:
+        train = json.loads((path / "train_config.json").read_text())
+        root = Path(train["dataset"]["root"])
+        meta = json.loads((root / "meta" / "sata.json").read_text())
+    except (OSError, ValueError, KeyError, TypeError):
+        meta = None
+    if meta is not None:
+        if meta.get("task") not in (None, task):
+            warnings.append(
+                f"the checkpoint was trained on a dataset of {meta['task']!r} ({root}), evaluated on {task!r}"
+            )
+        else:
+            recorded = meta.get("env", {})
+            recorded = recorded.get("task_config", {}) if isinstance(recorded, dict) else {}
+            camera = getattr(env.config, "head_camera", None)
+            if camera is not None and recorded.get("head_camera", "palm") != camera:
+                warnings.append(f"the training dataset ({root}) was recorded with head_camera="
+                                f"{recorded.get('head_camera', 'palm')!r}, evaluated with {camera!r}")  # fmt: skip
+    return warnings
+
+
 INFERENCE_KEYS = ("n_action_steps", "temporal_ensemble_coeff")
 """Inference settings ``sata eval`` may override on a checkpoint (the weights are unchanged)."""
 
@@ -166,6 +234,11 @@ def evaluate(
     ranges = {"evaluation": evaluation_seeds, "collection": collection_seeds}
     if seed_range not in ranges:
         raise ValueError(f"unknown seed_range {seed_range!r}; known: {', '.join(ranges)}")
+    if episodes < 1:
+        raise ValueError(f"episodes must be >= 1, got {episodes}")
+    if workers < 1:
+        raise ValueError(f"workers must be >= 1, got {workers}")
+    warnings = check_checkpoint(policy_path, task, env_overrides)
     path = resolve_checkpoint(policy_path)
     config = json.loads((path / "config.json").read_text())
     seeds = ranges[seed_range](episodes, start=seed_start)
@@ -192,6 +265,7 @@ def evaluate(
         "env_overrides": env_overrides or {},
         "inference": {k: inference.get(k, config.get(k)) for k in INFERENCE_KEYS},
         "wall_s": time.perf_counter() - t0,
+        "warnings": warnings,
         **summarize(records),
         "episode_records": records,
     }
