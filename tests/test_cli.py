@@ -120,3 +120,21 @@ def test_collect_refuses_a_negative_hold_after_success(tmp_path, capsys):
                  "--hold-after-success", "-1", "--no-progress"]) == 2  # fmt: skip
     assert "--hold-after-success -1.0: expected seconds >= 0" in capsys.readouterr().err
     assert not (tmp_path / "d").exists()
+
+
+def test_arguments_no_run_can_use_are_refused_in_one_line(tmp_path, capsys):
+    from sata.envs import make
+
+    assert main(["collect", "--task", "card_slide", "--episodes", "0", "--out", str(tmp_path / "d")]) == 2
+    assert "--episodes 0: expected at least 1 episode" in capsys.readouterr().err
+    assert not (tmp_path / "d").exists()  # nothing written
+    assert main(["tables", "--out", str(tmp_path / "typo")]) == 2
+    assert "no such folder" in capsys.readouterr().err
+    (tmp_path / "empty").mkdir()
+    assert main(["tables", "--out", str(tmp_path / "empty")]) == 2
+    assert "no runs with an eval.json" in capsys.readouterr().err
+    for field, value, expected in [("episode_s", -1.0, "episode_s = -1.0: expected a time limit > 0 s"),
+                                   ("hold_after_success_s", -0.5, "expected seconds >= 0"),
+                                   ("base_yaw_rad", -0.1, "half-widths")]:  # fmt: skip
+        with pytest.raises(ValueError, match=re.escape(expected)):
+            make("usb_insert", **{field: value})

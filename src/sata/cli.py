@@ -405,6 +405,9 @@ def _run_collect(args: argparse.Namespace) -> int:
     if args.hold_after_success < 0:
         print(f"error: --hold-after-success {args.hold_after_success}: expected seconds >= 0", file=sys.stderr)
         return 2
+    if args.episodes < 1:  # a dataset of no episodes is one LeRobot cannot open
+        print(f"error: --episodes {args.episodes}: expected at least 1 episode to record", file=sys.stderr)
+        return 2
     overrides = {"privileged_state": True} if args.privileged_state else {}
     if args.hold_after_success:
         overrides["hold_after_success_s"] = args.hold_after_success
@@ -541,6 +544,14 @@ def _run_tables(args: argparse.Namespace) -> int:
 
     from sata.experiments import tables
 
+    out = Path(args.out)
+    if not out.is_dir():
+        print(f"error: --out {out}: no such folder (a benchmark's output folder, with runs/ in it)", file=sys.stderr)
+        return 2
+    if not any((out / "runs").glob("*/*/*/eval.json")):
+        print(f"error: --out {out}: no runs with an eval.json under {out / 'runs'} (expected "
+              "runs/<task>/<method>/seed<k>/eval.json, as sata benchmark writes them)", file=sys.stderr)  # fmt: skip
+        return 2
     written = tables.build(args.out, plots=not args.no_plots)
     print(Path(written["table1.md"]).read_text())
     for path in written.values():

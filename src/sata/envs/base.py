@@ -53,6 +53,21 @@ class TaskConfig:
     # past the target, which no demonstration shows). Evaluation keeps 0: the episode ends at success.
     hold_after_success_s: float = 0.0
 
+    def __post_init__(self) -> None:
+        """Refuses values no episode can run with, naming the field and what it expects."""
+        name = type(self).__name__
+        if not self.episode_s > 0:
+            raise ValueError(f"{name}.episode_s = {self.episode_s}: expected a time limit > 0 s")
+        if not self.hold_after_success_s >= 0:
+            raise ValueError(f"{name}.hold_after_success_s = {self.hold_after_success_s}: expected seconds >= 0")
+        if self.base_yaw_rad < 0 or any(o < 0 for o in self.base_offset_m) or self.backoff_m < 0:
+            raise ValueError(
+                f"{name}: base_offset_m, base_yaw_rad and backoff_m are half-widths and tolerances, "
+                f"expected >= 0; got {self.base_offset_m}, {self.base_yaw_rad}, {self.backoff_m}"
+            )
+        if not self.cameras or len(set(self.cameras)) != len(self.cameras):
+            raise ValueError(f"{name}.cameras = {self.cameras}: expected distinct camera names")
+
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
 
