@@ -91,3 +91,17 @@ def test_pinch_pose_touches_only_thumb_and_index_tips(robot):
         pads_touch |= pads
         assert -c.dist < (0.0025 if pads else 0.0005), f"{a} - {b} interpenetrate by {-c.dist * 1e3:.2f} mm"
     assert pads_touch
+
+
+def test_rendering_works_when_mujoco_is_imported_first():
+    """mujoco imported before sata, no MUJOCO_GL, no display: mujoco binds GLFW, which cannot render here;
+    sata rebinds EGL (before the fix: ``mujoco.FatalError`` at the first frame)."""
+    import os
+    import subprocess
+    import sys
+
+    code = ("import mujoco\nimport sata.envs as E\nenv = E.make('usb_insert')\nobs, _ = env.reset(seed=0)\n"
+            "print(int(obs['observation.images.head'].astype(int).sum() > 0))")  # fmt: skip
+    env = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "DISPLAY", "PYOPENGL_PLATFORM")}
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=300, check=False)
+    assert r.returncode == 0 and r.stdout.strip().endswith("1"), r.stderr[-2000:]
