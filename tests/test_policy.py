@@ -241,6 +241,28 @@ def test_only_the_privileged_rung_reads_the_environment_state():
         torch.testing.assert_close(policy.predict_action_chunk(obs), policy.predict_action_chunk(moved), rtol=0, atol=0)
 
 
+def test_environment_state_dims_reads_only_those_entries():
+    """``environment_state_dims`` (the ladder's which-part diagnostic): changing the other entries leaves the
+    chunk bit for bit the same, changing a chosen one changes it; bad indices name the width."""
+    obs = observation(make_batch(make_config(), seed=2, training=False))
+    from policy_fixtures import E
+
+    dims = list(range(11, E))  # card_slide: the joint velocities
+    policy = make_policy("vision_only", use_environment_state=True, environment_state_dims=dims)
+    other = obs[ENV_STATE].clone()
+    other[:, :11] += 1.0
+    chosen = obs[ENV_STATE].clone()
+    chosen[:, 11] += 1.0
+    chunk = policy.predict_action_chunk(obs)
+    torch.testing.assert_close(policy.predict_action_chunk({**obs, ENV_STATE: other}), chunk, rtol=0, atol=0)
+    assert not torch.allclose(policy.predict_action_chunk({**obs, ENV_STATE: chosen}), chunk)
+    assert policy.model.env_state_proj.in_features == len(dims)
+    with pytest.raises(
+        ValueError, match=rf"environment_state_dims \[0, {E}\]: expected distinct indices in \[0, {E}\)"
+    ):
+        make_policy("vision_only", use_environment_state=True, environment_state_dims=[0, E])
+
+
 def test_privileged_rung_without_environment_state_says_how_to_record_it():
     from policy_fixtures import features
 

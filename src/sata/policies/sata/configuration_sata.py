@@ -117,6 +117,10 @@ class SataConfig(PreTrainedConfig):
     use_cameras: bool | None = None
     # A token of observation.environment_state (None: from the method preset; only the privileged rung 0 uses it).
     use_environment_state: bool | None = None
+    # Which entries of observation.environment_state that token reads (None: all). A ladder diagnostic: which
+    # part of the privileged state a policy needs (card_slide: 0-8 the deck's pose9, 9 the target fan angle,
+    # 10 the card's fan angle, 11-38 the 28 joint velocities; docs/envs.md).
+    environment_state_dims: list[int] | None = None
 
     # ---- the representation (None: from the method preset)
     tactile_mode: str | None = None  # "none" | "tokens"
@@ -298,6 +302,12 @@ class SataConfig(PreTrainedConfig):
             raise ValueError(
                 f"SaTA needs 'observation.state' (joint positions); the inputs are: {sorted(self.input_features)}"
             )
+        if self.environment_state_dims is not None and self.env_state_feature is not None:
+            width = self.env_state_feature.shape[0]
+            dims = list(self.environment_state_dims)
+            if not dims or any(not 0 <= d < width for d in dims) or len(set(dims)) != len(dims):
+                raise ValueError(f"environment_state_dims {dims}: expected distinct indices in [0, {width}) of "
+                                 f"'observation.environment_state' (width {width})")  # fmt: skip
         if self.use_environment_state and self.env_state_feature is None:
             raise ValueError(
                 f"method {self.method!r} reads 'observation.environment_state' (record it with `sata collect "

@@ -270,7 +270,9 @@ class SataModel(nn.Module):
         self.latent_proj = nn.Linear(config.latent_dim, D)
         self.use_env_state = bool(config.use_environment_state)
         if self.use_env_state:  # rung 0: the privileged state as one more token
-            self.env_state_proj = nn.Linear(config.env_state_feature.shape[0], D)
+            dims = config.environment_state_dims or list(range(config.env_state_feature.shape[0]))
+            self.register_buffer("env_state_dims", torch.tensor(dims, dtype=torch.long), persistent=False)
+            self.env_state_proj = nn.Linear(len(dims), D)
         self.token_pos_1d = nn.Embedding(3 if self.use_env_state else 2, D)  # latent, state[, environment state]
 
         self.channels_last = use_channels_last(config)
@@ -422,7 +424,8 @@ class SataModel(nn.Module):
             state_in = torch.cat([state_n, self.global_pose_encoder(poses).flatten(1)], dim=-1)  # (B, J + S*P)
         tokens += [self.latent_proj(z).unsqueeze(0), self.state_proj(state_in).unsqueeze(0)]  # (1, B, D) each
         if self.use_env_state:
-            tokens.append(self.env_state_proj(batch[OBS_ENV_STATE]).unsqueeze(0))  # (1, B, D), normalised
+            env_state = batch[OBS_ENV_STATE].index_select(-1, self.env_state_dims)  # (B, len(dims)), normalised
+            tokens.append(self.env_state_proj(env_state).unsqueeze(0))  # (1, B, D)
         pos += [self.token_pos_1d.weight[:, None][i : i + 1] for i in range(len(tokens))]  # (1, 1, D) each
         for i, fmap in enumerate(self._all_camera_features(batch)):  # (B, D, h, w), or (K, B, D) keypoints
             if cfg.camera_keypoints:
