@@ -65,7 +65,7 @@ class TaskConfig:
                 f"{name}: base_offset_m, base_yaw_rad and backoff_m are half-widths and tolerances, "
                 f"expected >= 0; got {self.base_offset_m}, {self.base_yaw_rad}, {self.backoff_m}"
             )
-        if not self.cameras or len(set(self.cameras)) != len(self.cameras):
+        if len(set(self.cameras)) != len(self.cameras):  # () is fine: experts and rung 0 run without cameras
             raise ValueError(f"{name}.cameras = {self.cameras}: expected distinct camera names")
 
     def to_dict(self) -> dict[str, Any]:
