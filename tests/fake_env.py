@@ -4,6 +4,7 @@ can recompute what a recorded frame must contain."""
 
 from __future__ import annotations
 
+import functools
 from typing import ClassVar
 
 import gymnasium as gym
@@ -100,10 +101,7 @@ class FakeEnv(gym.Env):
 def factory(**kwargs):
     """An ``env_factory`` for ``collect``/``render_episode``: ``factory(fail_seeds={2})``."""
 
-    def make(task: str) -> FakeEnv:
-        return FakeEnv(task, **kwargs)
-
-    return make
+    return functools.partial(FakeEnv, **kwargs)  # picklable: parallel collection sends it to its workers
 
 
 def fake_envs_module(**kwargs):

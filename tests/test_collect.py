@@ -236,3 +236,50 @@ def test_cli_collect(tmp_path, fake_envs, capsys):
     err = capsys.readouterr().err
     assert "unknown task 'nope'; known tasks: usb_insert, bulb_install, card_slide" in err
     assert not (tmp_path / "x").exists()
+
+
+def test_parallel_collection_records_the_same_episodes(tmp_path):
+    """workers=2: each worker records into its own shard, merged at the end; the recorded seeds, the failures
+    and every frame are those of a one-process collection (only the episode order differs: shard by shard)."""
+    from sata.data.collect_parallel import shards_dir
+
+    make = factory(fail_seeds={1, 4})
+    one, two = tmp_path / "one", tmp_path / "two"
+    collect("usb_insert", 5, one, env_factory=make, repo_id=REPO, progress=False)
+    collect("usb_insert", 5, two, env_factory=make, repo_id=REPO, progress=False, workers=2)
+    m1, m2 = load_collection_metadata(one), load_collection_metadata(two)
+    assert sorted(e["seed"] for e in m2["episodes"]) == [e["seed"] for e in m1["episodes"]] == [0, 2, 3, 5, 6]
+    assert m2["failed"] == m1["failed"] == [{"seed": 1, "end_event": "dropped"}, {"seed": 4, "end_event": "dropped"}]
+    assert m2["collection_seeds"] == m1["collection_seeds"] == list(range(7))
+    # Worker 0 ran the even seeds, worker 1 the odd ones: shard by shard in the merged dataset.
+    assert [e["seed"] for e in m2["episodes"]] == [0, 2, 6, 3, 5]
+    assert [e["episode_index"] for e in m2["episodes"]] == list(range(5)) and m2["workers"] == 2
+    ds = load(two)
+    assert ds.num_episodes == 5 and ds.num_frames == 25
+    episodes = frames_by_episode(ds)
+    for e in m2["episodes"]:
+        assert_episode_matches(episodes[e["episode_index"]], e["seed"])
+    assert [int(i) for i in ds.hf_dataset["index"]] == list(range(25))
+    assert not shards_dir(two).exists()
+    # The merged collection continues like any other (in one process).
+    collect("usb_insert", 6, two, env_factory=make, repo_id=REPO, progress=False, workers=2)
+    assert [e["seed"] for e in load_collection_metadata(two)["episodes"]][-1] == 7 and load(two).num_episodes == 6
+
+
+def test_parallel_collection_resumes_after_a_worker_fails(tmp_path):
+    """A worker that crashes mid-episode (seed 3, step 2) stops the run with its traceback; the rerun (with
+    another number of workers) continues from the shards and ends with the episodes of an uninterrupted run."""
+    root = tmp_path / "ds"
+    with pytest.raises(RuntimeError, match="collection worker 1 failed"):
+        collect("usb_insert", 6, root, env_factory=factory(fail_seeds={1}, crash_at=(3, 2)), repo_id=REPO,
+                progress=False, workers=2)  # fmt: skip
+    assert not (root / SATA_META).exists()
+    collect("usb_insert", 6, root, env_factory=factory(fail_seeds={1}), repo_id=REPO, progress=False, workers=3)
+    meta = load_collection_metadata(root)
+    assert sorted(e["seed"] for e in meta["episodes"]) == [0, 2, 3, 4, 5, 6]
+    assert [f["seed"] for f in meta["failed"]] == [1] and meta["collection_seeds"] == list(range(7))
+    ds = load(root)
+    assert ds.num_episodes == 6
+    episodes = frames_by_episode(ds)
+    for e in meta["episodes"]:
+        assert_episode_matches(episodes[e["episode_index"]], e["seed"])

@@ -393,6 +393,9 @@ def _collect_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--camera-video", action="store_true", help="store camera images as mp4 (tactile stays PNG)")
     p.add_argument("--repo-id", help="LeRobot repo id (default: local/sata_<task>)")
     p.add_argument("--commit-every", type=int, default=1, help="episodes per LeRobot writer session (default: 1)")
+    p.add_argument("--workers", type=int, default=1,
+                   help="processes that record in parallel, each into its own shard, merged at the end; the same "
+                   "episodes as one process (default: 1)")  # fmt: skip
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -405,6 +408,9 @@ def _run_collect(args: argparse.Namespace) -> int:
     if args.hold_after_success < 0:
         print(f"error: --hold-after-success {args.hold_after_success}: expected seconds >= 0", file=sys.stderr)
         return 2
+    if args.workers < 1:
+        print(f"error: --workers {args.workers}: expected at least 1 process", file=sys.stderr)
+        return 2
     if args.episodes < 1:  # a dataset of no episodes is one LeRobot cannot open
         print(f"error: --episodes {args.episodes}: expected at least 1 episode to record", file=sys.stderr)
         return 2
@@ -416,7 +422,7 @@ def _run_collect(args: argparse.Namespace) -> int:
                        seed_start=args.seed_start, camera_video=args.camera_video, progress=not args.no_progress,
                        commit_every=args.commit_every,
                        env_overrides=overrides or None,
-                       expert=args.expert)  # fmt: skip
+                       expert=args.expert, workers=args.workers)  # fmt: skip
     except (CollectionMismatchError, SeedRangeError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

@@ -279,6 +279,46 @@ def _create(root: Path, repo_id: str, state: dict, features: dict, fps: int, cam
     os.replace(staging, root)
 
 
+def open_collection(root: Path, want: dict, repo_id: str, features: dict, camera_video: bool) -> dict:
+    """The state of the collection at ``root``: an existing one (checked to be the collection ``want``
+    describes, then rolled back to its last commit) or a new, empty one. Refuses a folder that holds anything
+    else."""
+    import lerobot
+
+    import sata
+
+    for stale in root.parent.glob(f".{root.name}.creating-*") if root.parent.is_dir() else ():
+        shutil.rmtree(stale, ignore_errors=True)
+    if (root / SATA_META).exists():
+        state = load_collection_metadata(root)
+        if state.get("format") != FORMAT:
+            raise CollectionMismatchError(f"{root / SATA_META}: unknown format {state.get('format')!r}")
+        _check_same(root, _identity(state), want)
+        _recover(root, state)
+    elif root.exists() and (not root.is_dir() or any(root.iterdir())):
+        what = "a LeRobot dataset not recorded by `sata collect`" if (root / "meta/info.json").exists() else (
+            "not an empty folder")  # fmt: skip
+        raise CollectionMismatchError(f"{root} is {what} (no {SATA_META}); refusing to write into it")
+    else:
+        state = {
+            "format": FORMAT,
+            **want,
+            "repo_id": repo_id,
+            "sata_version": sata.__version__,
+            "lerobot_version": getattr(lerobot, "__version__", None),
+            "created_at": _now(),
+            "updated_at": None,
+            "target_episodes": 0,  # set by the caller
+            "episodes": [],  # recorded: episode_index, seed, frames, ...
+            "failed": [],  # not recorded: seed, end_event
+            "collection_seeds": [],  # every seed used, in order
+            "commit": {"id": 0, "files": [], "snapshot": []},
+        }
+        _create(root, repo_id, state, features, want["fps"], camera_video)
+        state = load_collection_metadata(root)
+    return state
+
+
 def collect(
     task: str,
     episodes: int,
@@ -293,6 +333,7 @@ def collect(
     commit_every: int = 1,
     env_overrides: dict | None = None,
     expert: str | None = None,
+    workers: int = 1,
 ) -> Path:
     """Records ``episodes`` successful expert episodes of ``task`` into a LeRobot v3 dataset at ``out_dir``.
 
@@ -304,11 +345,12 @@ def collect(
     ``base_pos_m``, or ``privileged_state``); they are part of the recorded env metadata, so a folder recorded
     with other overrides is refused. ``expert`` names the task's expert kind (``privileged``, the default;
     ``blind``; ``observed``: acting only on what the policy observes); it is recorded in ``meta/sata.json``.
+    ``workers`` > 1 runs the episodes in that many processes, each recording into its own shard, then merges
+    the shards (``sata.data.collect_parallel``): the same episodes (seeds) as one process records.
     Returns ``out_dir``."""
-    import sata
-
-    if episodes < 0 or commit_every < 1:
-        raise ValueError(f"need episodes >= 0 and commit_every >= 1, got {episodes}, {commit_every}")
+    if episodes < 0 or commit_every < 1 or workers < 1:
+        raise ValueError(f"need episodes >= 0, commit_every >= 1 and workers >= 1, got {episodes}, {commit_every}, "
+                         f"{workers}")  # fmt: skip
     collection_seeds(1, start=seed_start)  # a start outside the collection range fails here
     root = Path(out_dir)
     repo_id = repo_id or f"local/sata_{task}"
@@ -337,37 +379,17 @@ def collect(
             "features": _jsonable(features),
             "env": _jsonable(u.dataset_metadata()),
         }
-        for stale in root.parent.glob(f".{root.name}.creating-*") if root.parent.is_dir() else ():
-            shutil.rmtree(stale, ignore_errors=True)
-        if (root / SATA_META).exists():
-            state = load_collection_metadata(root)
-            if state.get("format") != FORMAT:
-                raise CollectionMismatchError(f"{root / SATA_META}: unknown format {state.get('format')!r}")
-            _check_same(root, _identity(state), want)
-            _recover(root, state)
-        elif root.exists() and (not root.is_dir() or any(root.iterdir())):
-            what = "a LeRobot dataset not recorded by `sata collect`" if (root / "meta/info.json").exists() else (
-                "not an empty folder")  # fmt: skip
-            raise CollectionMismatchError(f"{root} is {what} (no {SATA_META}); refusing to write into it")
-        else:
-            import lerobot
+        from sata.data.collect_parallel import shards_dir
 
-            state = {
-                "format": FORMAT,
-                **want,
-                "repo_id": repo_id,
-                "sata_version": sata.__version__,
-                "lerobot_version": getattr(lerobot, "__version__", None),
-                "created_at": _now(),
-                "updated_at": None,
-                "target_episodes": int(episodes),
-                "episodes": [],  # recorded: episode_index, seed, frames, ...
-                "failed": [],  # not recorded: seed, end_event
-                "collection_seeds": [],  # every seed used, in order
-                "commit": {"id": 0, "files": [], "snapshot": []},
-            }
-            _create(root, repo_id, state, features, want["fps"], camera_video)
-            state = load_collection_metadata(root)
+        if (root / SATA_META).exists() and shards_dir(root).exists():
+            shutil.rmtree(shards_dir(root))  # left by a parallel collection killed after its merge
+        if workers > 1 and not (root / SATA_META).exists():  # an existing collection continues in one process
+            from sata.data.collect_parallel import collect_parallel
+
+            return collect_parallel(task, episodes, root, want=want, repo_id=repo_id, features=features,
+                                    camera_video=camera_video, kind=kind, workers=workers, progress=progress,
+                                    env_factory=env_factory, env_overrides=env_overrides)  # fmt: skip
+        state = open_collection(root, want, repo_id, features, camera_video)
         if len(state["episodes"]) > episodes:
             raise ValueError(f"{root} already holds {len(state['episodes'])} episodes, more than {episodes} asked for")
         state["target_episodes"] = int(episodes)
@@ -377,12 +399,34 @@ def collect(
     return root
 
 
+class SequentialSeeds:
+    """The seed source of a one-process collection: the next unused collection seed, until ``episodes``
+    episodes are recorded; every success is recorded, every failure listed."""
+
+    def __init__(self, episodes: int):
+        self.episodes = episodes
+
+    def next_seed(self, state: dict, new_eps: list, new_failed: list) -> int | None:
+        if len(state["episodes"]) + len(new_eps) >= self.episodes:
+            return None
+        (seed,) = collection_seeds(1, start=state["seed_start"] + len(state["collection_seeds"]) + len(new_eps)
+                                   + len(new_failed))  # fmt: skip
+        return seed
+
+    def decide(self, seed: int, info: dict) -> str:
+        """``save`` (record the episode), ``fail`` (list it as failed) or ``drop`` (as if never run)."""
+        return "save" if bool(info.get("is_success", False)) else "fail"
+
+
+def make_expert_of(env, kind: str):
+    u = env.unwrapped
+    return u.make_expert(kind=kind) if kind not in ("privileged", "blind") else u.make_expert(blind=kind == "blind")
+
+
 def _record(env, state, root, episodes, features, kind, progress, commit_every) -> None:
-    from lerobot.datasets import LeRobotDataset
     from tqdm import tqdm
 
-    u = env.unwrapped
-    expert = u.make_expert(kind=kind) if kind not in ("privileged", "blind") else u.make_expert(blind=kind == "blind")
+    expert = make_expert_of(env, kind)
     bar = tqdm(total=episodes, initial=len(state["episodes"]), desc=state["task"], unit="ep", disable=not progress)
 
     def postfix():
@@ -391,32 +435,48 @@ def _record(env, state, root, episodes, features, kind, progress, commit_every) 
 
     postfix()
     try:
-        while len(state["episodes"]) < episodes:
-            ds = LeRobotDataset.resume(state["repo_id"], root=root)
-            done = len(_session(ds, env, expert, state, root, episodes, features, commit_every))
-            bar.update(done)
-            postfix()
+        record_sessions(env, expert, state, root, features, commit_every, SequentialSeeds(episodes),
+                        lambda n: (bar.update(n), postfix()))  # fmt: skip
     finally:
         bar.close()
 
 
-def _session(ds, env, expert, state, root, episodes, features, commit_every) -> list[dict]:
-    """Up to ``commit_every`` expert episodes into the writer ``ds``, then finalize and commit. Returns the
-    episodes it recorded. On an interruption it commits the finished ones (or, if LeRobot itself was cut off,
-    rolls back to the last commit) and re-raises."""
+def record_sessions(env, expert, state, root, features, commit_every, source, on_commit=None) -> None:
+    """Writer sessions of up to ``commit_every`` episodes each, on the seeds ``source`` gives (``next_seed``,
+    None when done) and recorded as it ``decide``s, until the source is exhausted. ``on_commit(n)`` after each
+    session with the number of episodes it recorded."""
+    from lerobot.datasets import LeRobotDataset
+
+    while True:
+        seed = source.next_seed(state, [], [])
+        if seed is None:
+            return
+        ds = LeRobotDataset.resume(state["repo_id"], root=root)
+        new_eps, exhausted = _session(ds, env, expert, state, root, features, commit_every, source, seed)
+        if on_commit is not None:
+            on_commit(len(new_eps))
+        if exhausted:
+            return
+
+
+def _session(ds, env, expert, state, root, features, commit_every, source, seed) -> tuple[list[dict], bool]:
+    """Up to ``commit_every`` expert episodes into the writer ``ds``, from ``seed`` on (then ``source``'s next
+    seeds), then finalize and commit. Returns the episodes it recorded and whether the source is exhausted. On an
+    interruption it commits the finished ones (or, if LeRobot itself was cut off, rolls back to the last commit)
+    and re-raises."""
     new_eps: list[dict] = []
     new_failed: list[dict] = []
-    saving = ok = False
+    dropped = 0
+    saving = ok = exhausted = False
 
     def add(obs, action):
         ds.add_frame(_frame(obs, action, features, state["task_description"]))
 
     try:
-        while len(state["episodes"]) + len(new_eps) < episodes and len(new_eps) + len(new_failed) < commit_every:
-            offset = state["seed_start"] + len(state["collection_seeds"]) + len(new_eps) + len(new_failed)
-            (seed,) = collection_seeds(1, start=offset)
+        while True:
             info, steps, _ = rollout(env, expert, seed, add)
-            if bool(info.get("is_success", False)):
+            verdict = source.decide(seed, info)
+            if verdict == "save":
                 saving = True
                 ds.save_episode()
                 saving = False
@@ -430,7 +490,16 @@ def _session(ds, env, expert, state, root, episodes, features, commit_every) -> 
                 })  # fmt: skip
             else:
                 ds.clear_episode_buffer()
-                new_failed.append({"seed": seed, "end_event": info.get("end_event")})
+                if verdict == "fail":
+                    new_failed.append({"seed": seed, "end_event": info.get("end_event")})
+                else:  # a seed past the collection's end (a parallel collection ran it ahead): as if never run
+                    dropped += 1
+            if len(new_eps) + len(new_failed) + dropped >= commit_every:
+                break
+            seed = source.next_seed(state, new_eps, new_failed)
+            if seed is None:
+                exhausted = True
+                break
         ok = True
     finally:
         # Interrupted mid-episode: drop its frames, keep the episodes this session finished.
@@ -455,4 +524,4 @@ def _session(ds, env, expert, state, root, episodes, features, commit_every) -> 
             state.update(load_collection_metadata(root))
             if ok:
                 raise RuntimeError(f"{root}: LeRobot holds {ds.meta.total_episodes} episodes, expected {expected}")
-    return new_eps
+    return new_eps, exhausted
