@@ -1,25 +1,11 @@
 """card_slide's head camera shows the deck: the card's pixels sit where a pinhole model of the camera puts the
 deck's true centre (MuJoCo's body and camera poses), and they move with the randomised deck."""
 
-import math
-
 import numpy as np
 import pytest
 
 from sata.envs import make
-
-
-def _project(env, point_world: np.ndarray) -> tuple[float, float]:
-    """(row, col) of a world point in the head image: a pinhole model from MuJoCo's camera pose and fovy."""
-    m, d = env.robot.model, env.robot.data
-    cam = m.camera("head").id
-    R = d.cam_xmat[cam].reshape(3, 3)  # camera axes in the world: x right, y up, -z forward
-    p_cam = R.T @ (point_world - d.cam_xpos[cam])  # (3,) m in the camera frame
-    H, W = env.config.sim.camera_hw
-    f_px = 0.5 * H / math.tan(math.radians(m.cam_fovy[cam]) / 2)
-    col = W / 2 + f_px * p_cam[0] / -p_cam[2]
-    row = H / 2 - f_px * p_cam[1] / -p_cam[2]
-    return row, col
+from sata_test_utils import project_to_camera as _project
 
 
 def _red(img: np.ndarray) -> np.ndarray:

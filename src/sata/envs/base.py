@@ -22,7 +22,7 @@ import numpy as np
 import sata
 from sata.envs.arm import arm_q_for_palm, palm_in_world
 from sata.robot import ARM_JOINTS, FINGERS, HAND_BASE_LINK, ROBOT_JOINTS, SENSOR_LINKS, hand_urdf_path
-from sata.sim.robot import SimConfig, SimRobot
+from sata.sim.robot import SimConfig, SimRobot, _look_quat
 
 STATE_MARGIN = 0.05  # rad or m beyond the joint ranges that observation.state's space allows (soft limits)
 
@@ -70,6 +70,26 @@ class TaskConfig:
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
+
+
+@dataclass(frozen=True)
+class WorkspaceCameraConfig(TaskConfig):
+    """A task whose target is placed relative to the hand at reset (``usb_insert``, ``bulb_install``): its head
+    camera looks at where the held object meets the target."""
+
+    # "workspace": the head camera rides on the arm's base (as a head on the robot's torso: it follows the
+    # randomised base) and looks at the point 2 cm before the target's nominal mouth, where the held object's tip
+    # meets it, from head_camera_distance_m at head_camera_elevation_deg above the base's xy plane and
+    # head_camera_azimuth_deg about the base's z from its x (90: from the side of the insertion axis), with a
+    # head_camera_fovy_deg field of view (about 2 mm per pixel at 64 x 64 and 0.25 m): the target and the tip
+    # are both in view, the hand at the edge. "palm": the robot's default camera behind the arm, tracking the
+    # palm; from there the arm's base marker fills the view and the target is a few pixels (docs/envs.md), the
+    # camera of the datasets recorded before session 6.
+    head_camera: str = "workspace"
+    head_camera_distance_m: float = 0.25
+    head_camera_elevation_deg: float = 35.0
+    head_camera_azimuth_deg: float = 90.0
+    head_camera_fovy_deg: float = 30.0
 
 
 @dataclass
@@ -297,6 +317,33 @@ class SataEnv(gym.Env):
 
     def close(self):
         self.robot.close()
+
+    # ---- the workspace head camera (WorkspaceCameraConfig) ---------------------------------------------
+    def _attach_head_camera(self, spec: mujoco.MjSpec) -> None:
+        """In ``add_objects``: with ``head_camera="workspace"``, moves the head camera onto the arm's base (its
+        pose there is set by ``_aim_head_camera`` once the model is compiled)."""
+        mode = self.config.head_camera
+        if mode == "workspace":
+            spec.delete(spec.camera("head"))
+            spec.body("base").add_camera(name="head")
+        elif mode != "palm":
+            raise ValueError(f"{self.name}: unknown head_camera {mode!r}; known: 'workspace', 'palm'")
+
+    def _aim_head_camera(self, p_world_target: np.ndarray) -> None:
+        """Points the workspace head camera at ``p_world_target`` (m, world frame, with the base where it is now)
+        from the config's distance, elevation and azimuth in the base's frame; a no-op for ``"palm"``."""
+        c = self.config
+        if c.head_camera != "workspace":
+            return
+        T_world_base = self.body_pose("base")
+        target = np.linalg.solve(T_world_base, np.r_[p_world_target, 1.0])[:3]  # base frame
+        el, az = math.radians(c.head_camera_elevation_deg), math.radians(c.head_camera_azimuth_deg)
+        pos = target + c.head_camera_distance_m * np.array([math.cos(el) * math.cos(az),
+                                                             math.cos(el) * math.sin(az), math.sin(el)])  # fmt: skip
+        cam = self.model.camera("head").id
+        self.model.cam_pos[cam] = pos
+        self.model.cam_quat[cam] = _look_quat(forward=target - pos, up=(0.0, 0.0, 1.0))  # the base's z is up
+        self.model.cam_fovy[cam] = c.head_camera_fovy_deg
 
     # ---- helpers for tasks and experts ---------------------------------------------------------------
     def body_pose(self, body: str) -> np.ndarray:

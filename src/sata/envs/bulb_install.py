@@ -47,7 +47,7 @@ import mujoco
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from sata.envs.base import SataEnv, TaskConfig, TaskEvents, pose9
+from sata.envs.base import SataEnv, TaskEvents, WorkspaceCameraConfig, pose9
 from sata.envs.experts import PoseServoExpert
 from sata.envs.grasp import grasp_in_pinch, object_in_palm
 from sata.robot import ARM_JOINTS
@@ -71,7 +71,7 @@ WALL_M = 0.003
 
 
 @dataclass(frozen=True)
-class BulbInstallConfig(TaskConfig):
+class BulbInstallConfig(WorkspaceCameraConfig):
     episode_s: float = 10.0
     # Bulb in the grasp: nominal offset of the grip's centre along the bulb's axis (m), then per episode uniform
     # offsets along and across the bulb's axis and a tilt of the axis about the pinch normal.
@@ -106,6 +106,7 @@ class BulbInstallEnv(SataEnv):
 
     def add_objects(self, spec: mujoco.MjSpec) -> None:
         c = self.config  # set before the robot's spec is built
+        self._attach_head_camera(spec)
         bulb = spec.worldbody.add_body(name="bulb", pos=[0, 0, 1.0])
         bulb.add_freejoint(name="bulb_free")
         cyl = mujoco.mjtGeom.mjGEOM_CYLINDER
@@ -166,8 +167,10 @@ class BulbInstallEnv(SataEnv):
         self.T_palm_bulb_nominal = self._calibrate_nominal_grasp()
 
     def _calibrate_nominal_grasp(self) -> np.ndarray:
-        """The in-hand bulb pose a grasp with no offset or tilt settles to: what the blind expert assumes."""
-        self._grasp(np.zeros(3))
+        """The in-hand bulb pose a grasp with no offset or tilt settles to: what the blind expert assumes. Also aims
+        the workspace head camera 2 cm before the nominal socket's mouth."""
+        T = self._grasp(np.zeros(3))
+        self._aim_head_camera(T[:3, 3] + T[:3, 0] * (BASE_TIP_X_M + self.config.socket_distance_m - 0.02))
         return object_in_palm(self, "bulb")
 
     def _grasp(self, offset: np.ndarray) -> np.ndarray:

@@ -23,7 +23,7 @@ import mujoco
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from sata.envs.base import SataEnv, TaskConfig, TaskEvents, pose9
+from sata.envs.base import SataEnv, TaskEvents, WorkspaceCameraConfig, pose9
 from sata.envs.experts import PoseServoExpert
 from sata.envs.grasp import grasp_in_pinch, object_in_palm
 from sata.sim.robot import PAD_CONTACT
@@ -35,7 +35,7 @@ WALL_M = 0.003
 
 
 @dataclass(frozen=True)
-class UsbInsertConfig(TaskConfig):
+class UsbInsertConfig(WorkspaceCameraConfig):
     episode_s: float = 8.0
     # Plug in the grasp: nominal offset along the pinch x (m), then uniform offsets and yaw per episode.
     grasp_x_m: float = 0.008
@@ -59,6 +59,7 @@ class UsbInsertEnv(SataEnv):
 
     def add_objects(self, spec: mujoco.MjSpec) -> None:
         c = self.config  # set before the robot's spec is built
+        self._attach_head_camera(spec)
         plug = spec.worldbody.add_body(name="plug", pos=[0, 0, 1.0])
         plug.add_freejoint(name="plug_free")
         g = plug.add_geom(name="plug_geom", type=mujoco.mjtGeom.mjGEOM_BOX, size=list(PLUG_HALF_M),
@@ -86,8 +87,10 @@ class UsbInsertEnv(SataEnv):
         self.T_palm_plug_nominal = self._calibrate_nominal_grasp()
 
     def _calibrate_nominal_grasp(self) -> np.ndarray:
-        """The in-hand plug pose a grasp with no offset settles to: what the blind expert assumes."""
-        self._grasp(np.zeros(3))
+        """The in-hand plug pose a grasp with no offset settles to: what the blind expert assumes. Also aims the
+        workspace head camera 2 cm before the nominal port's mouth."""
+        T = self._grasp(np.zeros(3))
+        self._aim_head_camera(T[:3, 3] + T[:3, 0] * (PLUG_HALF_M[0] + self.config.port_distance_m - 0.02))
         return object_in_palm(self, "plug")
 
     def _grasp(self, offset: np.ndarray) -> np.ndarray:
