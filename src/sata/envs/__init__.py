@@ -24,14 +24,22 @@ def _card():
     return CardSlideEnv
 
 
+def _mate():
+    from sata.envs.usb_mate import UsbMateEnv
+
+    return UsbMateEnv
+
+
 def _bulb():
     from sata.envs.bulb_install import BulbInstallEnv
 
     return BulbInstallEnv
 
 
-# In the paper's order: bimanual USB-C mating, bulb installation, card sliding.
-REGISTRY: dict[str, Callable[[], type[SataEnv]]] = {"usb_insert": _usb, "bulb_install": _bulb, "card_slide": _card}
+# In the paper's order: USB-C (the one-handed insertion first), bulb installation, card sliding, then the
+# bimanual USB-C mating (last, so that the first three keep their place in every table built before it).
+REGISTRY: dict[str, Callable[[], type[SataEnv]]] = {"usb_insert": _usb, "bulb_install": _bulb, "card_slide": _card,
+                                                     "usb_mate": _mate}  # fmt: skip
 TASKS: tuple[str, ...] = tuple(REGISTRY)
 
 

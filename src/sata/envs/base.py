@@ -21,7 +21,7 @@ import numpy as np
 
 import sata
 from sata.envs.arm import arm_q_for_palm, palm_in_world
-from sata.robot import ARM_JOINTS, FINGERS, HAND_BASE_LINK, ROBOT_JOINTS, SENSOR_LINKS, hand_urdf_path
+from sata.robot import ARM_JOINTS, HAND_BASE_LINK, bimanual_urdf_path, hand_urdf_path
 from sata.sim.robot import SimConfig, SimRobot, _look_quat
 
 STATE_MARGIN = 0.05  # rad or m beyond the joint ranges that observation.state's space allows (soft limits)
@@ -120,6 +120,11 @@ def pose9(T: np.ndarray) -> np.ndarray:
 ENV_STATE_KEY = "observation.environment_state"
 
 
+def tactile_key(sensor_link: str) -> str:
+    """The observation key of a tactile sensor link: "left_thumb_tactile" -> "observation.images.tactile_left_thumb"."""
+    return f"observation.images.tactile_{sensor_link.removesuffix('_tactile')}"
+
+
 def body_pose(data: mujoco.MjData, body: str) -> np.ndarray:
     """(4, 4) pose of a body in the world frame."""
     b = data.body(body)
@@ -155,10 +160,15 @@ class SataEnv(gym.Env):
         self.fps = round(config.sim.control_hz)
         self.dt_s = 1.0 / config.sim.control_hz
         self.max_steps = round(config.episode_s * config.sim.control_hz)
-        self.joint_names = ROBOT_JOINTS
-        self.sensor_links = SENSOR_LINKS
-        self._base_body = self.model.body("base").id
-        lo, hi = self.model.jnt_range[[self.model.joint(n).id for n in ROBOT_JOINTS]].T
+        # One arm (sides ("",)) or two (("left_", "right_"), SimConfig.robot="bimanual"): names carry the prefix.
+        self.sides = self.robot.sides
+        self.joint_names = self.robot.joint_names
+        self.sensor_links = self.robot.sensor_links
+        self._base_bodies = {side: self.model.body(f"{side}base").id for side in self.sides}
+        # Each base's nominal pose: the task config's base_pos_m for one arm; the URDF's placement for two.
+        self._nominal_bases = {side: (self.model.body_pos[b].copy(), self.model.body_quat[b].copy())
+                               for side, b in self._base_bodies.items()}  # fmt: skip
+        lo, hi = self.model.jnt_range[[self.model.joint(n).id for n in self.joint_names]].T
         self.joint_low, self.joint_high = lo.astype(np.float32), hi.astype(np.float32)
         self.action_space = gym.spaces.Box(self.joint_low, self.joint_high, dtype=np.float32)
         H, W = config.sim.camera_hw
@@ -170,13 +180,13 @@ class SataEnv(gym.Env):
         }
         for cam in config.cameras:
             spaces[f"observation.images.{cam}"] = gym.spaces.Box(0, 255, (H, W, 3), dtype=np.uint8)
-        for f in FINGERS:
-            spaces[f"observation.images.tactile_{f}"] = gym.spaces.Box(0, 255, (R, C, 3), dtype=np.uint8)
+        for link in self.sensor_links:
+            spaces[tactile_key(link)] = gym.spaces.Box(0, 255, (R, C, 3), dtype=np.uint8)
         if config.privileged_state:
-            dim = self.privileged_dim + len(ROBOT_JOINTS)  # the task's part, then the joint velocities
+            dim = self.privileged_dim + len(self.joint_names)  # the task's part, then the joint velocities
             spaces[ENV_STATE_KEY] = gym.spaces.Box(-np.inf, np.inf, (dim,), dtype=np.float32)
         self.observation_space = gym.spaces.Dict(spaces)
-        self.T_world_base = np.eye(4)
+        self.T_world_bases = {side: np.eye(4) for side in self.sides}
         self._step = 0
         if self.grasped_body is not None:
             self._held_geoms = self.body_geoms(self.grasped_body)
@@ -219,23 +229,21 @@ class SataEnv(gym.Env):
         task's docstring lists its entries. ``observation.environment_state`` when ``privileged_state`` is on."""
         raise NotImplementedError
 
-    def in_base(self, T_world: np.ndarray) -> np.ndarray:
-        """(9,) ``pose9`` of a world pose in the arm's base frame (the frame the joint angles act in)."""
-        return pose9(np.linalg.solve(self.T_world_base, T_world))
+    @property
+    def T_world_base(self) -> np.ndarray:
+        """(4, 4) the arm's base in the world (one arm; with two, the right one: ``T_world_bases[side]``)."""
+        return self.T_world_bases[self.sides[-1]]
+
+    def in_base(self, T_world: np.ndarray, side: str | None = None) -> np.ndarray:
+        """(9,) ``pose9`` of a world pose in an arm's base frame (the frame its joint angles act in)."""
+        return pose9(np.linalg.solve(self.T_world_bases[self.sides[-1] if side is None else side], T_world))
 
     # ---- gymnasium -----------------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         self.episode_seed = seed
         rng = self.np_random
-        c = self.config
-        pos = np.asarray(c.base_pos_m) + rng.uniform(-1, 1, 3) * np.asarray(c.base_offset_m)
-        yaw = rng.uniform(-c.base_yaw_rad, c.base_yaw_rad)
-        self.T_world_base = np.eye(4)
-        self.T_world_base[:3, :3] = [[math.cos(yaw), -math.sin(yaw), 0], [math.sin(yaw), math.cos(yaw), 0], [0, 0, 1]]
-        self.T_world_base[:3, 3] = pos
-        self.model.body_pos[self._base_body] = pos
-        self.model.body_quat[self._base_body] = _quat(self.T_world_base[:3, :3])
+        self._place_bases(rng)
         self.robot.reset()
         self.reset_task(rng)
         if self.grasped_body is not None:
@@ -249,13 +257,34 @@ class SataEnv(gym.Env):
         self._end_event: str | None = None
         return self._observation(), self._info()
 
+    def _place_bases(self, rng: np.random.Generator) -> None:
+        """Each arm's base at its nominal pose plus a uniform offset (``base_offset_m``) and yaw
+        (``base_yaw_rad``), drawn side by side (left first)."""
+        c = self.config
+        for side in self.sides:
+            if side == "":
+                pos0, yaw0 = np.asarray(c.base_pos_m), 0.0
+            else:
+                pos0, q0 = self._nominal_bases[side]
+                yaw0 = 2 * math.atan2(q0[3], q0[0])  # the URDF's bases are turned about z only
+            pos = pos0 + rng.uniform(-1, 1, 3) * np.asarray(c.base_offset_m)
+            yaw = yaw0 + rng.uniform(-c.base_yaw_rad, c.base_yaw_rad)
+            T = np.eye(4)
+            T[:3, :3] = [[math.cos(yaw), -math.sin(yaw), 0], [math.sin(yaw), math.cos(yaw), 0], [0, 0, 1]]
+            T[:3, 3] = pos
+            self.T_world_bases[side] = T
+            body = self._base_bodies[side]
+            self.model.body_pos[body] = pos
+            self.model.body_quat[body] = _quat(T[:3, :3])
+
     def step(self, action):
         if self._end_event is not None and not self._holding():
             raise RuntimeError(f"the episode has ended ({self._end_event}); call reset()")
         action = np.asarray(action, dtype=float)
-        if action.shape != (len(ROBOT_JOINTS),) or not np.all(np.isfinite(action)):
-            raise ValueError(f"expected a finite action of shape ({len(ROBOT_JOINTS)},) (target joint positions in "
-                             f"the order {list(ROBOT_JOINTS)}), got shape {action.shape}")  # fmt: skip
+        J = len(self.joint_names)
+        if action.shape != (J,) or not np.all(np.isfinite(action)):
+            raise ValueError(f"expected a finite action of shape ({J},) (target joint positions in "
+                             f"the order {list(self.joint_names)}), got shape {action.shape}")  # fmt: skip
         self.robot.step(action)
         self._step += 1
         if self._success_step is not None:  # holding after success: the outcome is fixed
@@ -349,23 +378,25 @@ class SataEnv(gym.Env):
     def body_pose(self, body: str) -> np.ndarray:
         return body_pose(self.data, body)
 
-    def palm_pose(self) -> np.ndarray:
-        return body_pose(self.data, HAND_BASE_LINK)
+    def palm_pose(self, side: str | None = None) -> np.ndarray:
+        """(4, 4) world pose of a hand's palm (``side`` "left_" / "right_" on two arms; default the right one)."""
+        return body_pose(self.data, (self.sides[-1] if side is None else side) + HAND_BASE_LINK)
 
-    def object_in_palm(self, body: str) -> np.ndarray:
+    def object_in_palm(self, body: str, side: str | None = None) -> np.ndarray:
         """(4, 4) pose of ``body`` in the palm (hand) frame: the in-hand pose (privileged)."""
-        return np.linalg.solve(self.palm_pose(), self.body_pose(body))
+        return np.linalg.solve(self.palm_pose(side), self.body_pose(body))
 
     def held_dropped(self) -> bool:
         """The grasped body moved more than ``drop_m`` in the hand since reset, or touches the floor."""
         moved = np.linalg.norm(self.object_in_palm(self.grasped_body)[:3, 3] - self._T_palm_held_start[:3, 3])
         return bool(moved > self.drop_m or self.geoms_in_contact(self._held_geoms, self._floor_geoms))
 
-    def arm_q_for_palm(self, T_world_palm: np.ndarray, q_near: np.ndarray | None = None) -> np.ndarray:
-        return arm_q_for_palm(T_world_palm, self.T_world_base, q_near)
+    def arm_q_for_palm(self, T_world_palm: np.ndarray, q_near: np.ndarray | None = None,
+                       side: str | None = None) -> np.ndarray:  # fmt: skip
+        return arm_q_for_palm(T_world_palm, self.T_world_bases[self.sides[-1] if side is None else side], q_near)
 
-    def palm_for_arm_q(self, q_arm: np.ndarray) -> np.ndarray:
-        return palm_in_world(q_arm, self.T_world_base)
+    def palm_for_arm_q(self, q_arm: np.ndarray, side: str | None = None) -> np.ndarray:
+        return palm_in_world(q_arm, self.T_world_bases[self.sides[-1] if side is None else side])
 
     def set_robot_q(self, q: np.ndarray) -> None:
         """Teleports the robot to ``q`` with the servos holding it (reset only)."""
@@ -400,12 +431,12 @@ class SataEnv(gym.Env):
             "task": self.name,
             "task_description": self.task_description,
             "sata_version": sata.__version__,
-            "urdf": "sata:right",
-            "urdf_text": hand_urdf_path("right").read_text(),
-            "joint_names": list(ROBOT_JOINTS),
-            "arm_joints": list(ARM_JOINTS),
-            "base_link": HAND_BASE_LINK,
-            "tactile_links": {f"observation.images.tactile_{f}": f"{f}_tactile" for f in FINGERS},
+            "urdf": "sata:right" if self.sides == ("",) else "sata:bimanual",
+            "urdf_text": (hand_urdf_path("right") if self.sides == ("",) else bimanual_urdf_path()).read_text(),
+            "joint_names": list(self.joint_names),
+            "arm_joints": [side + j for side in self.sides for j in ARM_JOINTS],
+            "base_link": HAND_BASE_LINK,  # each sensor's hand frame: "<side>palm"
+            "tactile_links": {tactile_key(link): link for link in self.sensor_links},
             "camera_keys": [f"observation.images.{c}" for c in self.config.cameras],
             "fps": self.fps,
             "task_config": json.loads(json.dumps(self.config.to_dict(), default=list)),

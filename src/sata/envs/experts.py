@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
-from sata.robot import ARM_JOINTS
+from sata.robot import ARM_JOINTS, ROBOT_JOINTS
 
 
 def pose_error(T_a: np.ndarray, T_b: np.ndarray) -> tuple[float, float]:
@@ -34,17 +34,23 @@ class PoseServoExpert:
     noise_rad = 0.002
     noise_tau_s = 0.3
 
+    # The arm this servo drives: None on a one-armed robot; "left_" / "right_" on two (its joints are the 28
+    # from "<side>arm_x" on; its noise is drawn from its own stream).
+    side: str | None = None
+
     def __init__(self, env, blind: bool = False, seed: int | None = None):
         self.env = env.unwrapped if hasattr(env, "unwrapped") else env
         self.blind = blind
         self.seed = seed
+        self._q0 = self.env.joint_names.index(f"{self.side or ''}arm_x")  # this arm's first joint
 
     def reset(self) -> None:
         env = self.env
         seed = env.episode_seed if self.seed is None else self.seed
-        self.rng = np.random.default_rng([0 if seed is None else seed, int(self.blind), 7])
-        self.T_cmd = env.palm_pose() @ self.tool_in_palm()
-        self.q_arm = env.robot.q[: len(ARM_JOINTS)]
+        salt = [] if self.side is None else [env.sides.index(self.side)]
+        self.rng = np.random.default_rng([0 if seed is None else seed, int(self.blind), 7, *salt])
+        self.T_cmd = env.palm_pose(self.side) @ self.tool_in_palm()
+        self.q_arm = env.robot.q[self._q0 : self._q0 + len(ARM_JOINTS)]
         self._noise = np.zeros(6)
 
     # ---- what a task's expert provides -------------------------------------------------------------
@@ -57,13 +63,13 @@ class PoseServoExpert:
         raise NotImplementedError
 
     def hand_target(self) -> np.ndarray:
-        return self.env.q_hand_closed[len(ARM_JOINTS) :]
+        return self.env.q_hand_closed[self._q0 + len(ARM_JOINTS) : self._q0 + len(ROBOT_JOINTS)]
 
     # ---- the servo ---------------------------------------------------------------------------------
     def reached(self, T_target: np.ndarray, tol_m: float, tol_rad: float) -> bool:
         """The command has arrived at ``T_target``, and the believed tool is at the command."""
         dp, dr = pose_error(self.T_cmd, T_target)
-        ap, ar = pose_error(self.env.palm_pose() @ self.tool_in_palm(), self.T_cmd)
+        ap, ar = pose_error(self.env.palm_pose(self.side) @ self.tool_in_palm(), self.T_cmd)
         return dp < 1e-5 and dr < 1e-4 and ap < tol_m and ar < tol_rad
 
     def act(self, obs=None) -> np.ndarray:
@@ -89,5 +95,5 @@ class PoseServoExpert:
         Tn = T.copy()
         Tn[:3, 3] += self._noise[:3]
         Tn[:3, :3] = Rotation.from_rotvec(self._noise[3:]).as_matrix() @ T[:3, :3]
-        self.q_arm = env.arm_q_for_palm(Tn @ np.linalg.inv(self.tool_in_palm()), q_near=self.q_arm)
+        self.q_arm = env.arm_q_for_palm(Tn @ np.linalg.inv(self.tool_in_palm()), q_near=self.q_arm, side=self.side)
         return np.concatenate([self.q_arm, self.hand_target()]).astype(np.float32)

@@ -34,10 +34,11 @@ def hand_q(pose: dict[str, float], q: np.ndarray | None = None) -> np.ndarray:
     return out
 
 
-def pinch_frame(env) -> np.ndarray:
+def pinch_frame(env, side: str = "") -> np.ndarray:
     """(4, 4) world pose of the pinch: origin midway between the thumb and index pad centres, z along the
-    thumb pad's normal (toward the index), x the thumb's sensor x (toward its tip) made orthogonal to z."""
-    Tt, Ti = env.body_pose("thumb_tactile"), env.body_pose("index_tactile")
+    thumb pad's normal (toward the index), x the thumb's sensor x (toward its tip) made orthogonal to z.
+    ``side``: the hand's name prefix on a two-armed robot ("left_" / "right_")."""
+    Tt, Ti = env.body_pose(f"{side}thumb_tactile"), env.body_pose(f"{side}index_tactile")
     z = Tt[:3, 2]
     x = Tt[:3, 0] - (Tt[:3, 0] @ z) * z
     x /= np.linalg.norm(x)
@@ -59,18 +60,27 @@ def acquire_pinch(
 ) -> None:
     """Puts ``body`` at ``T_pinch_object`` in the open pinch, closes the hand to ``q_closed`` and settles it.
 
-    ``q_open`` / ``q_closed``: full ROBOT_JOINTS vectors with the same arm joints. The object floats (gravity
-    compensated) while the fingers close, then falls under gravity into the grasp for ``settle_steps``.
+    ``q_open`` / ``q_closed``: full joint vectors (the env's ``joint_names``) with the same arm joints. The
+    object floats (gravity compensated) while the fingers close, then falls under gravity into the grasp for
+    ``settle_steps``.
     """
+    acquire_pinches(env, [(body, free_joint, T_pinch_object, "")], q_open, q_closed, close_steps, settle_steps)
+
+
+def acquire_pinches(env, grasps, q_open: np.ndarray, q_closed: np.ndarray, close_steps: int = 12,
+                    settle_steps: int = 12) -> None:  # fmt: skip
+    """``acquire_pinch`` for several hands at once: ``grasps`` lists (body, free joint, T_pinch_object, side)."""
     env.set_robot_q(q_open)
-    env.set_free_body(free_joint, pinch_frame(env) @ T_pinch_object)
-    bid = env.model.body(body).id
-    env.model.body_gravcomp[bid] = 1.0
+    bids = []
+    for body, free_joint, T_pinch_object, side in grasps:
+        env.set_free_body(free_joint, pinch_frame(env, side) @ T_pinch_object)
+        bids.append(env.model.body(body).id)
+    env.model.body_gravcomp[bids] = 1.0
     for k in range(close_steps):
         env.robot.step(q_open + (q_closed - q_open) * (k + 1) / close_steps)
     for _ in range(settle_steps // 2):
         env.robot.step(q_closed)
-    env.model.body_gravcomp[bid] = 0.0
+    env.model.body_gravcomp[bids] = 0.0
     for _ in range(settle_steps):
         env.robot.step(q_closed)
 

@@ -89,14 +89,17 @@ class Preset:
 
 
 PRESETS: dict[str, Preset] = {
+    # The paper's three tasks (its USB-C row is the bimanual usb_mate).
     "paper": Preset("paper", "paper", demos=200, epochs=20, batch_size=64, lr=1e-4, seeds=(0, 1, 2),
-                    eval_episodes=20, device="cuda"),
+                    eval_episodes=20, device="cuda", tasks=("usb_mate", "bulb_install", "card_slide")),
     # The recipe docs/results.md measured on card_slide: the observed expert, 0.5 s recorded past each success,
     # 200 demonstrations, the paper's 20 epochs (rung 0 rose from 35 % at 3,000 steps, 5 epochs, to 80 % at
     # 12,000, 20 epochs), the cpu-size policy (chunks predicted as offsets from the state), 20 evaluation
     # episodes with temporal ensembling.
+    # Its tasks: the learning issue's three (the one-handed usb_insert in place of usb_mate).
     "cpu": Preset("cpu", "cpu", demos=200, epochs=20, batch_size=64, lr=1e-4, seeds=(0, 1, 2), eval_episodes=20,
-                  expert="auto", privileged_state=True, hold_after_success_s=0.5,
+                  tasks=("card_slide", "usb_insert", "bulb_install"), expert="auto",
+                  privileged_state=True, hold_after_success_s=0.5,
                   inference={"n_action_steps": 1, "temporal_ensemble_coeff": 0.01},
                   scaled_down="the cpu-size policy (narrow CNNs on 64x64 cameras and 16x16 pads, width 64, 2+2 "
                   "layers, chunks of 20 predicted as offsets from the joint state), temporal ensembling (0.01) in "

@@ -40,8 +40,10 @@ TABLE2_METHODS = ("sata", "sata_concat", "sata_raw_pose", "sata_world")
 TABLE2_NAMES = {"sata": "SaTA (Full)"}
 METHOD_ORDER = TABLE1_METHODS + tuple(m for m in TABLE2_METHODS if m not in TABLE1_METHODS)  # plots, failures
 TRANSFER_METHODS = ("sata", "sata_world", "tactile_global")
-TASK_NAMES = {"card_slide": "Card Sliding", "usb_insert": "USB Insertion", "bulb_install": "Bulb Installation"}
-TASK_ORDER = ("card_slide", "usb_insert", "bulb_install")  # the paper's row order; other tasks follow
+TASK_NAMES = {"card_slide": "Card Sliding", "usb_mate": "USB-C Mating", "usb_insert": "USB Insertion",
+              "bulb_install": "Bulb Installation"}  # fmt: skip
+# The paper's row order (usb_mate is its USB-C row); the one-handed usb_insert and other tasks follow.
+TASK_ORDER = ("card_slide", "usb_mate", "bulb_install", "usb_insert")
 METRICS = (("success_rate", "SR (%)"), ("first_contact_success_rate", "FC (%)"), ("completion_time_s", "Time (s)"))
 
 

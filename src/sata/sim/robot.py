@@ -14,15 +14,28 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
-from sata.robot import ARM_JOINTS, FINGERS, HAND_BASE_LINK, ROBOT_JOINTS, SENSOR_LINKS, hand_urdf_path
+from sata.robot import (
+    ARM_JOINTS,
+    FINGERS,
+    HAND_BASE_LINK,
+    ROBOT_JOINTS,
+    SENSOR_LINKS,
+    bimanual_urdf_path,
+    hand_urdf_path,
+    robot_names,
+)
 from sata.robot.description import rpy_to_matrix
 from sata.sim.tactile import TactilePadConfig, TactileReader, add_tactile_pads
 
 
 @dataclass(frozen=True)
 class SimConfig:
-    """The simulated robot (one arm + right hand)."""
+    """The simulated robot: one arm + right hand, or both arms and hands (``robot="bimanual"``)."""
 
+    # "right": sata_hand_right.urdf (28 joints, five pads, cameras head and wrist). "bimanual":
+    # sata_bimanual.urdf (56 joints left_ then right_, ten pads, cameras head, left_wrist and right_wrist; the
+    # bases where the URDF puts them, facing each other 0.6 m apart, raised by base_pos_m's z).
+    robot: str = "right"
     control_hz: float = 30.0
     substeps: int = 17  # physics steps per control step: timestep = 1 / (30 * 17) s = 1.96 ms
     tactile: TactilePadConfig = field(default_factory=TactilePadConfig)
@@ -59,9 +72,19 @@ def _mat_quat(R: np.ndarray) -> list[float]:
     return q.tolist()
 
 
+def robot_sides(config: SimConfig) -> tuple[str, ...]:
+    """The name prefixes of the robot's arms: ("",) for one arm, ("left_", "right_") for both."""
+    if config.robot not in ("right", "bimanual"):
+        raise ValueError(f"unknown SimConfig.robot {config.robot!r}; known: 'right', 'bimanual'")
+    return ("",) if config.robot == "right" else ("left_", "right_")
+
+
 def build_robot_spec(config: SimConfig, add_task: Callable[[mujoco.MjSpec], None] | None = None) -> mujoco.MjSpec:
     """The MjSpec of the robot in a world with a floor, a light and the cameras; ``add_task`` adds objects."""
-    spec = mujoco.MjSpec.from_file(str(hand_urdf_path("right")))
+    sides = robot_sides(config)
+    names = robot_names(config.robot)
+    urdf = hand_urdf_path("right") if sides == ("",) else bimanual_urdf_path()
+    spec = mujoco.MjSpec.from_file(str(urdf))
     spec.option.timestep = config.timestep_s
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
     spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
@@ -75,15 +98,21 @@ def build_robot_spec(config: SimConfig, add_task: Callable[[mujoco.MjSpec], None
     spec.visual.global_.offwidth = max(640, config.camera_hw[1])
     spec.visual.global_.offheight = max(480, config.camera_hw[0])
 
-    base = spec.body("base")
-    base.pos = list(config.base_pos_m)
-    base.quat = _mat_quat(rpy_to_matrix(config.base_rpy))
+    if sides == ("",):
+        base = spec.body("base")
+        base.pos = list(config.base_pos_m)
+        base.quat = _mat_quat(rpy_to_matrix(config.base_rpy))
+    else:  # the URDF's placement, raised to the single arm's height
+        for side in sides:
+            base = spec.body(f"{side}base")
+            base.pos = [base.pos[0], base.pos[1], base.pos[2] + config.base_pos_m[2]]
+    arm_joints = {side + j for side in sides for j in ARM_JOINTS}
     for body in spec.bodies:
         if body.name != "world":
             body.gravcomp = 1.0  # the servos hold positions; gravity acts on the objects only
-    for name in ROBOT_JOINTS:
+    for name in names.joints:
         joint = spec.joint(name)
-        arm = name in ARM_JOINTS
+        arm = name in arm_joints
         joint.armature = config.armature_arm if arm else config.armature_finger
         act = spec.add_actuator()
         act.name = name
@@ -98,25 +127,29 @@ def build_robot_spec(config: SimConfig, add_task: Callable[[mujoco.MjSpec], None
         act.forcelimited = mujoco.mjtLimited.mjLIMITED_TRUE
         act.set_to_position(kp=kp, dampratio=1.0, inheritrange=True)
     # Fingertip pads: contact parameters and the tactile sensors.
+    sensors = set(names.sensors)
     for geom in spec.geoms:
         parent = geom.parent.name if geom.parent is not None else ""
-        if parent in SENSOR_LINKS and geom.contype:
+        if parent in sensors and geom.contype:
             geom.condim = PAD_CONTACT["condim"]
             geom.friction = PAD_CONTACT["friction"]
             geom.solref = PAD_CONTACT["solref"]
             geom.solimp = PAD_CONTACT["solimp"]
-    add_tactile_pads(spec, SENSOR_LINKS, config.tactile)
+    add_tactile_pads(spec, names.sensors, config.tactile)
     # The arm is a kinematic stand-in: its base and wrist shapes are markers, not obstacles.
+    markers = {side + b for side in sides for b in ("base", "wrist", *(f"{j}_link" for j in ARM_JOINTS))}
     for geom in spec.geoms:
-        if geom.parent is not None and geom.parent.name in ("base", "wrist", *(f"{j}_link" for j in ARM_JOINTS)):
+        if geom.parent is not None and geom.parent.name in markers:
             geom.contype = 0
             geom.conaffinity = 0
-    # The proximal phalanges start inside the palm box at their joints: those contacts are not real.
-    for f in FINGERS:
-        first = "thumb_metacarpal" if f == "thumb" else f"{f}_proximal"
-        spec.add_exclude(bodyname1=HAND_BASE_LINK if f != "little" else "little_metacarpal", bodyname2=first)
-    spec.add_exclude(bodyname1=HAND_BASE_LINK, bodyname2="little_proximal")
-    spec.add_exclude(bodyname1=HAND_BASE_LINK, bodyname2="thumb_proximal")  # the thumb rests along the palm at zero
+    for side in sides:
+        # The proximal phalanges start inside the palm box at their joints: those contacts are not real.
+        palm = side + HAND_BASE_LINK
+        for f in FINGERS:
+            first = "thumb_metacarpal" if f == "thumb" else f"{f}_proximal"
+            spec.add_exclude(bodyname1=palm if f != "little" else f"{side}little_metacarpal", bodyname2=side + first)
+        spec.add_exclude(bodyname1=palm, bodyname2=f"{side}little_proximal")
+        spec.add_exclude(bodyname1=palm, bodyname2=f"{side}thumb_proximal")  # the thumb rests along the palm at zero
 
     world = spec.worldbody
     # (a plane's third size is its render grid spacing: 0.01 m made 40k quads and 10 ms per CPU frame)
@@ -125,13 +158,14 @@ def build_robot_spec(config: SimConfig, add_task: Callable[[mujoco.MjSpec], None
     # The head camera looks at the workspace in front of the base; the wrist camera along the fingers.
     head = world.add_camera(name="head", pos=[-0.25, 0.0, 0.75])
     head.mode = mujoco.mjtCamLight.mjCAMLIGHT_TARGETBODY
-    head.targetbody = HAND_BASE_LINK
+    head.targetbody = sides[-1] + HAND_BASE_LINK  # the right palm (a bimanual task aims its own head camera)
     head.fovy = 60.0
-    # On the palmar side of the wrist, 6 cm out from the palm, looking along the fingers at the thumb-index
-    # pinch and past it (where held objects meet their targets); the back of the hand is up in the image.
-    wrist = spec.body(HAND_BASE_LINK).add_camera(name="wrist", pos=[0.06, -0.02, 0.0])
-    wrist.quat = _look_quat(forward=(-0.15, 0.1, 1.0), up=(-1.0, 0.0, 0.0))
-    wrist.fovy = 90.0
+    for side in sides:
+        # On the palmar side of the wrist, 6 cm out from the palm, looking along the fingers at the thumb-index
+        # pinch and past it (where held objects meet their targets); the back of the hand is up in the image.
+        wrist = spec.body(side + HAND_BASE_LINK).add_camera(name=f"{side}wrist", pos=[0.06, -0.02, 0.0])
+        wrist.quat = _look_quat(forward=(-0.15, 0.1, 1.0), up=(-1.0, 0.0, 0.0))
+        wrist.fovy = 90.0
     if add_task is not None:
         add_task(spec)
     return spec
@@ -155,6 +189,9 @@ class SimRobot:
 
     def __init__(self, config: SimConfig | None = None, add_task: Callable[[mujoco.MjSpec], None] | None = None):
         self.config = config or SimConfig()
+        self.sides = robot_sides(self.config)
+        names = robot_names(self.config.robot)
+        self.joint_names, self.sensor_links = names.joints, names.sensors
         self.spec = build_robot_spec(self.config, add_task)
         self.model = self.spec.compile()
         self.data = mujoco.MjData(self.model)

@@ -104,8 +104,10 @@ class SataConfig(PreTrainedConfig):
     size: str = "cpu"  # one of SIZES
 
     # ---- the hand (poses are computed inside the policy from observation.state)
-    # A URDF path, or "sata:right" / "sata:left" / "sata:bimanual" for the packaged hand.
-    urdf: str = "sata:right"
+    # A URDF path, or "sata:right" / "sata:left" / "sata:bimanual" for the packaged hand, or "sata:auto": the
+    # packaged robot the inputs belong to ("sata:bimanual" when observation.state has its 56 joints or a tactile
+    # image key names a "left_" / "right_" sensor, as usb_mate's do; "sata:right" otherwise).
+    urdf: str = "sata:auto"
     # The order of observation.state; empty: the packaged hand's (sata.robot.ROBOT_JOINTS, prefixed if bimanual).
     joint_names: list[str] = field(default_factory=list)
     # The hand frame. On a bimanual robot, a sensor link "left_x" is anchored to "left_<hand_base_link>".
@@ -279,6 +281,19 @@ class SataConfig(PreTrainedConfig):
             raise ValueError(f"n_obs_steps={self.n_obs_steps}: only the current observation is supported")
 
     # ---- features
+    @property
+    def resolved_urdf(self) -> str:
+        """``urdf`` with "sata:auto" resolved from the input features."""
+        if self.urdf != "sata:auto":
+            return self.urdf
+        from sata.robot import robot_names
+
+        state = self.robot_state_feature
+        two_arms = state is not None and state.shape[0] == len(robot_names("bimanual").joints)
+        prefix = self.tactile_key_prefix
+        two_arms |= any(k.startswith((prefix + "left_", prefix + "right_")) for k in self.image_features)
+        return "sata:bimanual" if two_arms else "sata:right"
+
     @property
     def tactile_features(self) -> dict[str, str]:
         """Tactile image key -> sensor link, in a fixed order (the order of the tactile tokens)."""

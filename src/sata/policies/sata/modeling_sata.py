@@ -52,9 +52,10 @@ def resolve_urdf(urdf: str) -> str:
 def default_joint_names(config: SataConfig) -> list[str]:
     if config.joint_names:
         return list(config.joint_names)
-    if config.urdf.startswith("sata:"):
-        return list(robot_names(config.urdf.removeprefix("sata:")).joints)
-    raise ValueError(f"joint_names is empty: list the order of observation.state for {config.urdf}")
+    urdf = config.resolved_urdf
+    if urdf.startswith("sata:"):
+        return list(robot_names(urdf.removeprefix("sata:")).joints)
+    raise ValueError(f"joint_names is empty: list the order of observation.state for {urdf}")
 
 
 def make_kinematics(config: SataConfig) -> SensorKinematics:
@@ -70,7 +71,7 @@ def make_kinematics(config: SataConfig) -> SensorKinematics:
     for link in links:
         side = next((p for p in ("left_", "right_") if link.startswith(p)), "")
         bases.append(side + config.hand_base_link if side else config.hand_base_link)
-    return SensorKinematics.from_urdf(resolve_urdf(config.urdf), joints, bases, links)
+    return SensorKinematics.from_urdf(resolve_urdf(config.resolved_urdf), joints, bases, links)
 
 
 # --------------------------------------------------------------------------------------------------

@@ -1,0 +1,293 @@
+"""``usb_mate``: bimanual USB-C mating in free space, the paper's headline task, with ten tactile sensors.
+
+Paper: "Task Design" (bimanual USB-C mating). Both arms of the packaged bimanual robot (``sata_bimanual.urdf``,
+56 joints ``left_`` then ``right_``, ten fingertip pads); nothing is mounted: the left hand pinches the port
+body, the right hand the plug, and the two meet in the air.
+
+- Plug (right hand): ``usb_insert``'s plug, a 36 x 12 x 4 mm box (x its long axis, the tip at +x), 5 g.
+- Port body (left hand), frame ``port``: x points into the slot, the mouth at x = 0. A housing with a 5 x 13 mm
+  slot (0.5 mm clearance per side around the plug), 8 mm deep, its long side along the port's z, in 3 mm walls;
+  behind it a phone-like plate, 40 x 14 x 4 mm (thin along z), which the pinch holds flat between the pads, the
+  slot's mouth pointing out past the fingertips. 8 g.
+- The two hands face each other (bases 0.46 m apart, both palms down at reset), their middle, ring and little
+  fingers raised 15 deg (``IDLE_FINGERS``; level, they would meet the other hand's).
+  Mating needs the plug's width along the slot's long side, so the plug hand turns the plug a quarter turn about
+  its axis.
+- Randomised per episode: each arm's base (+-2 cm, +-0.1 rad of yaw), each grasp's in-hand offset along and
+  across the held object (+-3 mm, +-2 mm) and its yaw about the pinch normal (+-0.17 rad, about 10 deg).
+- Success: the plug's tip at least ``success_depth_m`` inside the slot with both grasps held. Failures:
+  ``dropped`` (either object moved more than 10 mm in its hand since reset, or touches the floor); ``jammed``
+  (the plug pressed on the port outside the slot's outline for ``jam_s``); ``timeout``. Contact: any plug geom
+  touches the port body. Progress (first contact): the tip's depth along the slot's axis. Graded progress
+  (``info["progress"]``): the tip's largest depth inside the slot as a fraction of ``success_depth_m``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import mujoco
+import numpy as np
+
+from sata.envs.base import SataEnv, TaskConfig, TaskEvents, pose9
+from sata.envs.experts import PoseServoExpert, pose_error
+from sata.envs.grasp import PINCH_OPEN, acquire_pinches, hand_q
+from sata.envs.usb_insert import PLUG_HALF_M, SLOT_DEPTH_M, WALL_M
+from sata.sim.robot import PAD_CONTACT, SimConfig, _look_quat
+
+# The slot's half sizes across the port: along y (its short side) and along z (its long side).
+SLOT_HALF_YZ_M = (0.0025, 0.0065)
+PLATE_HALF_M = (0.02, 0.007, 0.002)
+PLATE_X_M = SLOT_DEPTH_M + WALL_M + PLATE_HALF_M[0]  # the plate's centre along the port's x, behind the housing
+SIDES = ("left_", "right_")
+# The middle, ring and little fingers raised to the end of their range (rad, 15 deg up from the palm's plane):
+# straight, they reach 85 mm past the pinch and would meet the other hand's fingers (tried: curled into the
+# palm, they push on the thumb and the held plate).
+IDLE_FINGERS: dict[str, float] = {f"{f}_mcp_flex": -0.26 for f in ("middle", "ring", "little")}
+
+
+def _turn_z(offset: np.ndarray) -> np.ndarray:
+    """(4, 4) the in-pinch offset (dx m, dy m, yaw rad about the pinch normal) as a transform."""
+    c, s = np.cos(offset[2]), np.sin(offset[2])
+    return np.array([[c, -s, 0, offset[0]], [s, c, 0, offset[1]], [0, 0, 1, 0], [0, 0, 0, 1.0]])
+
+
+@dataclass(frozen=True)
+class UsbMateConfig(TaskConfig):
+    sim: SimConfig = field(default_factory=lambda: SimConfig(robot="bimanual"))
+    episode_s: float = 8.0
+    cameras: tuple[str, ...] = ("head", "left_wrist", "right_wrist")
+    base_offset_m: tuple[float, float, float] = (0.02, 0.02, 0.02)  # per arm, around the URDF's placement
+    base_yaw_rad: float = 0.1
+    # Between the two bases (along the world's y): the straight fingers of the two hands (0.2 m from each palm)
+    # clear each other at reset.
+    base_separation_m: float = 0.46
+    # Plug in the right pinch: nominal offset along the pinch x (m), then uniform offsets and yaw per episode.
+    plug_grasp_x_m: float = 0.008
+    plug_offset_x_m: float = 0.003
+    plug_offset_y_m: float = 0.002
+    plug_yaw_rad: float = 0.17
+    # Port body in the left pinch: the plate's centre at the pinch, then uniform offsets and yaw per episode.
+    port_offset_x_m: float = 0.003
+    port_offset_y_m: float = 0.002
+    port_yaw_rad: float = 0.17
+    # Where the port hand presents the mouth, relative to where it is at reset (m, world frame).
+    present_shift_m: tuple[float, float, float] = (0.0, -0.01, 0.02)
+    success_depth_m: float = 0.0075
+    plug_mass_kg: float = 0.005
+    port_mass_kg: float = 0.008
+    jam_s: float = 1.0
+
+
+class UsbMateEnv(SataEnv):
+    name = "usb_mate"
+    task_description = "Mate the USB-C plug held in the right hand with the port held in the left hand."
+    config_class = UsbMateConfig
+    privileged_dim = 18
+
+    def add_objects(self, spec: mujoco.MjSpec) -> None:
+        c = self.config
+        for side, sign in zip(SIDES, (1, -1), strict=True):
+            base = spec.body(f"{side}base")
+            base.pos = [base.pos[0], sign * c.base_separation_m / 2, base.pos[2]]
+        plug = spec.worldbody.add_body(name="plug", pos=[0, 0, 1.0])
+        plug.add_freejoint(name="plug_free")
+        g = plug.add_geom(name="plug_geom", type=mujoco.mjtGeom.mjGEOM_BOX, size=list(PLUG_HALF_M),
+                          mass=c.plug_mass_kg, rgba=[0.75, 0.75, 0.8, 1])  # fmt: skip
+        self._pad_like(g)
+        port = spec.worldbody.add_body(name="port", pos=[0, 0, 1.2])
+        port.add_freejoint(name="port_free")
+        hy, hz, d, w = SLOT_HALF_YZ_M[0], SLOT_HALF_YZ_M[1], SLOT_DEPTH_M / 2, WALL_M / 2
+        parts = {
+            "left": ([d, hy + w, 0], [d, w, hz + 2 * w]),
+            "right": ([d, -hy - w, 0], [d, w, hz + 2 * w]),
+            "top": ([d, 0, hz + w], [d, hy, w]),
+            "bottom": ([d, 0, -hz - w], [d, hy, w]),
+            "back": ([2 * d + w, 0, 0], [w, hy + 2 * w, hz + 2 * w]),
+        }
+        wall_mass = 0.5 * c.port_mass_kg / len(parts)
+        for name, (pos, size) in parts.items():
+            wg = port.add_geom(name=f"port_{name}", type=mujoco.mjtGeom.mjGEOM_BOX, pos=pos, size=size,
+                               mass=wall_mass, rgba=[0.2, 0.45, 0.85, 1])  # fmt: skip
+            wg.friction = [0.3, 0.005, 0.0001]
+        plate = port.add_geom(name="port_plate", type=mujoco.mjtGeom.mjGEOM_BOX, pos=[PLATE_X_M, 0, 0],
+                              size=list(PLATE_HALF_M), mass=0.5 * c.port_mass_kg, rgba=[0.1, 0.1, 0.12, 1])  # fmt: skip
+        self._pad_like(plate)
+        # The head camera: fixed, beside the meeting point, looking across the two hands.
+        target = np.array([-0.03, 0.0, 0.32])
+        pos = target + np.array([-0.22, 0.0, 0.16])
+        head = spec.camera("head")
+        head.mode = mujoco.mjtCamLight.mjCAMLIGHT_FIXED
+        head.pos = pos.tolist()
+        head.quat = _look_quat(forward=target - pos, up=(0.0, 0.0, 1.0))
+        head.fovy = 40.0
+
+    @staticmethod
+    def _pad_like(geom) -> None:
+        """Contact parameters of the fingertip pads on a held object's gripped surface."""
+        geom.condim, geom.friction = PAD_CONTACT["condim"], PAD_CONTACT["friction"]
+        geom.solref, geom.solimp = PAD_CONTACT["solref"], PAD_CONTACT["solimp"]
+
+    def __init__(self, config: UsbMateConfig | None = None, **kw):
+        super().__init__(config, **kw)
+        if self.sides != SIDES:
+            raise ValueError(f"usb_mate needs the bimanual robot (SimConfig.robot='bimanual'), got {self.sides}")
+        self._plug_geoms = self.body_geoms("plug")
+        self._port_geoms = self.body_geoms("port")
+        self._floor_geoms = {self.model.geom("floor").id}
+        self.T_world_port = np.eye(4)
+        # The in-hand poses a grasp with no offset settles to: what the blind expert assumes.
+        self._grasp(np.zeros(3), np.zeros(3))
+        self.T_palm_port_nominal = self.object_in_palm("port", "left_")
+        self.T_palm_plug_nominal = self.object_in_palm("plug", "right_")
+
+    def _grasp(self, port_offset: np.ndarray, plug_offset: np.ndarray) -> None:
+        """Both hands at zero close their 8 mm open pinches on the port body's plate and the plug at the given
+        in-pinch offsets (dx m, dy m, yaw rad). Sets ``q_hand_closed`` (what the experts hold)."""
+        c = self.config
+        self.robot.reset()
+        q_open = np.concatenate([hand_q({**PINCH_OPEN["8mm"], **IDLE_FINGERS}) for _ in SIDES])
+        q_closed = np.concatenate([hand_q(IDLE_FINGERS) for _ in SIDES])
+        # The port: the plate's centre at the pinch, the slot's mouth out past the fingertips (port x = -pinch x).
+        T_pinch_port = np.eye(4)
+        T_pinch_port[:3, :3] = np.diag([-1.0, -1.0, 1.0])
+        T_pinch_port[:3, 3] = [PLATE_X_M, 0.0, 0.0]
+        T_pinch_plug = np.eye(4)
+        T_pinch_plug[0, 3] = c.plug_grasp_x_m
+        grasps = [("port", "port_free", _turn_z(port_offset) @ T_pinch_port, "left_"),
+                  ("plug", "plug_free", T_pinch_plug @ _turn_z(plug_offset), "right_")]  # fmt: skip
+        acquire_pinches(self, grasps, q_open, q_closed)
+        self.q_hand_closed = q_closed
+
+    def reset_task(self, rng: np.random.Generator) -> None:
+        c = self.config
+        u = lambda: rng.uniform(-1, 1)  # noqa: E731
+        self.plug_offset = np.array([u() * c.plug_offset_x_m, u() * c.plug_offset_y_m, u() * c.plug_yaw_rad])
+        self.port_offset = np.array([u() * c.port_offset_x_m, u() * c.port_offset_y_m, u() * c.port_yaw_rad])
+        self._grasp(self.port_offset, self.plug_offset)
+        self._T_palm_start = {b: self.object_in_palm(b, s) for b, s in (("port", "left_"), ("plug", "right_"))}
+        self._jam_steps = 0
+        self.T_world_port = self.body_pose("port")
+
+    def tip_in_port(self) -> np.ndarray:
+        tip = self.body_pose("plug") @ np.array([PLUG_HALF_M[0], 0, 0, 1.0])
+        return np.linalg.solve(self.body_pose("port"), tip)[:3]
+
+    def held_dropped(self) -> bool:
+        for body, side in (("port", "left_"), ("plug", "right_")):
+            moved = np.linalg.norm(self.object_in_palm(body, side)[:3, 3] - self._T_palm_start[body][:3, 3])
+            if moved > self.drop_m or self.geoms_in_contact(self.body_geoms(body), self._floor_geoms):
+                return True
+        return False
+
+    def evaluate(self) -> TaskEvents:
+        c = self.config
+        p = self.tip_in_port()
+        inside = abs(p[1]) < SLOT_HALF_YZ_M[0] and abs(p[2]) < SLOT_HALF_YZ_M[1]
+        contact = self.geoms_in_contact(self._plug_geoms, self._port_geoms)
+        self._jam_steps = self._jam_steps + 1 if contact and not inside else 0
+        success = inside and p[0] >= c.success_depth_m and not self.held_dropped()
+        failure = None
+        if not success:
+            if self.held_dropped():
+                failure = "dropped"
+            elif self._jam_steps >= round(c.jam_s * self.fps):
+                failure = "jammed"
+        progress = max(p[0], 0.0) / c.success_depth_m if inside else 0.0
+        return TaskEvents(success=bool(success), failure=failure, contact=contact, progress_m=float(p[0]),
+                          progress=float(progress))  # fmt: skip
+
+    def task_state(self) -> dict:
+        return {"plug_offset": self.plug_offset.tolist(), "port_offset": self.port_offset.tolist(),
+                "T_world_bases": {s: T.tolist() for s, T in self.T_world_bases.items()}}  # fmt: skip
+
+    def privileged_state(self) -> np.ndarray:
+        """The port body's pose in the left palm and the plug's pose in the right palm (the in-hand poses), each
+        ``pose9``."""
+        return np.r_[pose9(self.object_in_palm("port", "left_")), pose9(self.object_in_palm("plug", "right_"))].astype(
+            np.float32
+        )
+
+    def make_expert(self, blind: bool = False, kind: str | None = None) -> MateExpert:
+        return MateExpert(self, blind=self.expert_kind(blind, kind) == "blind")
+
+
+class _HeldServo(PoseServoExpert):
+    """One arm's servo of ``MateExpert``: its tool is the object its hand holds; its target is set each step."""
+
+    def __init__(self, env, blind: bool, side: str, body: str, nominal: np.ndarray):
+        self.side, self.body, self.nominal = side, body, nominal
+        super().__init__(env, blind)
+        self.target = None
+
+    def tool_in_palm(self) -> np.ndarray:
+        return self.nominal if self.blind else self.env.object_in_palm(self.body, self.side)
+
+    def target_tool(self) -> np.ndarray:
+        return self.target
+
+
+class MateExpert:
+    """The port hand presents the port (moves it ``present_shift_m`` and holds it there); the plug hand first turns
+    the plug where it is, a quarter turn about its axis to line its width up with the slot's long side (the hands
+    are still apart), then stops 30 mm, then 12 mm, in front of the mouth, then pushes it in along the slot's axis.
+
+    Privileged: both in-hand poses re-read every step (the port's pose is the port hand's palm times its in-hand
+    pose). Blind: both at the poses of a grasp with no offset (``T_palm_port_nominal``, ``T_palm_plug_nominal``)."""
+
+    far_m, pre_m = -0.03, -0.012  # tip depths of the approach and the aligned pre-insertion pose
+    end_m = SLOT_DEPTH_M + 0.0015
+
+    def __init__(self, env: UsbMateEnv, blind: bool = False):
+        self.env = env.unwrapped if hasattr(env, "unwrapped") else env
+        self.blind = blind
+        self.port = _HeldServo(self.env, blind, "left_", "port", self.env.T_palm_port_nominal)
+        self.plug = _HeldServo(self.env, blind, "right_", "plug", self.env.T_palm_plug_nominal)
+
+    def reset(self) -> None:
+        self.port.reset()
+        self.plug.reset()
+        self.phase = "turn"
+        self.depth_m = self.pre_m
+        self._p_plug_start = (self.env.palm_pose("right_") @ self.plug.tool_in_palm())[:3, 3].copy()
+        T = self.env.palm_pose("left_") @ self.port.tool_in_palm()  # the port where the expert believes it is
+        T[:3, 3] += np.asarray(self.env.config.present_shift_m)
+        self.port.target = T
+
+    def _plug_at(self, depth_m: float) -> np.ndarray:
+        """(4, 4) world pose of the plug with its tip at ``depth_m`` along the believed slot's axis, its width
+        (plug y) along the slot's long side (port z)."""
+        T_port = self.env.palm_pose("left_") @ self.port.tool_in_palm()
+        T_port_plug = np.eye(4)
+        T_port_plug[:3, :3] = [[1, 0, 0], [0, 0, -1], [0, 1, 0]]  # plug x = port x, plug y = port z
+        T_port_plug[0, 3] = depth_m - PLUG_HALF_M[0]
+        return T_port @ T_port_plug
+
+    @staticmethod
+    def _near(servo: _HeldServo, T: np.ndarray, tol_m: float, tol_rad: float) -> bool:
+        """The servo's believed tool is within tolerance of ``T`` (the target moves with the held port, so the
+        command never settles on it exactly, as ``PoseServoExpert.reached`` asks)."""
+        dp, dr = pose_error(servo.env.palm_pose(servo.side) @ servo.tool_in_palm(), T)
+        return dp < tol_m and dr < tol_rad
+
+    def act(self, obs=None) -> np.ndarray:
+        if self.phase == "turn":
+            T_turn = self._plug_at(self.far_m)
+            T_turn[:3, 3] = self._p_plug_start
+            self.plug.target = T_turn
+            if self._near(self.plug, T_turn, 0.003, 0.05):
+                self.phase = "approach"
+        if self.phase == "approach":
+            T_far = self._plug_at(self.far_m)
+            self.plug.target = T_far
+            if self._near(self.plug, T_far, 0.002, 0.05) and self._near(self.port, self.port.target, 0.002, 0.05):
+                self.phase = "align"
+        if self.phase == "align":
+            T_pre = self._plug_at(self.pre_m)
+            self.plug.target = T_pre
+            if self._near(self.plug, T_pre, 0.0007, 0.02):
+                self.phase = "insert"
+        if self.phase == "insert":
+            self.depth_m = min(self.end_m, self.depth_m + self.plug.insert_speed_m_s * self.env.dt_s)
+            self.plug.target = self._plug_at(self.depth_m)
+        return np.concatenate([self.port.act(), self.plug.act()]).astype(np.float32)

@@ -1,0 +1,122 @@
+"""usb_mate, the bimanual task: its experts, and the policy on its data with no task-specific code path.
+
+The policy test records one demonstration with `sata collect`'s code, trains `lerobot-train --policy.type=sata`
+for a few steps on it (the packaged bimanual URDF is picked from the inputs, "sata:auto"), reloads the
+checkpoint and checks that the ten poses reaching the tactile tokens' FiLM are MuJoCo's: each fingertip
+sensor's pose relative to its own hand's palm, from the simulator the data was recorded in."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import mujoco
+import numpy as np
+import pytest
+import torch
+
+from sata.envs import make
+from sata.envs.base import body_pose
+
+
+def test_observations_follow_the_contract_with_two_hands():
+    env = make("usb_mate")
+    obs, _ = env.reset(seed=0)
+    assert obs["observation.state"].shape == (56,) and env.joint_names[0] == "left_arm_x"
+    assert env.joint_names[28] == "right_arm_x" and env.action_space.shape == (56,)
+    tactile = sorted(k for k in obs if k.startswith("observation.images.tactile_"))
+    assert len(tactile) == 10 and "observation.images.tactile_left_thumb" in tactile
+    for cam in ("head", "left_wrist", "right_wrist"):
+        assert obs[f"observation.images.{cam}"].shape == (64, 64, 3)
+    meta = env.dataset_metadata()
+    assert meta["urdf"] == "sata:bimanual" and len(meta["arm_joints"]) == 12
+    assert meta["tactile_links"]["observation.images.tactile_right_index"] == "right_index_tactile"
+    # Both grasps are physical and held at reset: each object sits between its hand's thumb and index pads.
+    for body, side in (("port", "left_"), ("plug", "right_")):
+        geoms = env.body_geoms(body)
+        for finger in ("thumb", "index"):
+            assert env.geoms_in_contact(env.body_geoms(f"{side}{finger}_tactile"), geoms), (body, finger)
+    # The bases are randomised per arm.
+    env.reset(seed=1)
+    other = {s: T.copy() for s, T in env.T_world_bases.items()}
+    env.reset(seed=0)
+    assert all(not np.allclose(other[s], env.T_world_bases[s]) for s in env.sides)
+
+
+@pytest.mark.parametrize(("blind", "low", "high"), [(False, 4, 4), (True, 0, 2)])
+def test_experts(blind, low, high):
+    """The privileged expert mates on these seeds; the blind one (nominal grasps), with both in-hand offsets
+    unknown, mostly does not (the full rates over 100 episodes are in docs/envs.md)."""
+    env = make("usb_mate")
+    wins = 0
+    for seed in range(4):
+        obs, _ = env.reset(seed=seed)
+        expert = env.make_expert(blind=blind)
+        expert.reset()
+        while True:
+            obs, _, terminated, truncated, info = env.step(expert.act(obs))
+            if terminated or truncated:
+                break
+        wins += bool(info["is_success"])
+    assert low <= wins <= high
+
+
+def test_sata_policy_anchors_ten_sensors_to_their_own_palms(tmp_path):
+    from lerobot.datasets import LeRobotDataset
+
+    from sata.data.collect import collect
+    from sata.kinematics import pose_features
+
+    data, out = tmp_path / "data", tmp_path / "train"
+    collect("usb_mate", 1, data, progress=False, env_overrides={"cameras": ("head",)})
+    lerobot_train = Path(sys.executable).parent / "lerobot-train"
+    env_vars = {**os.environ, "HF_HUB_OFFLINE": "1", "HF_LEROBOT_HOME": str(tmp_path / "hf")}
+    cmd = [str(lerobot_train), "--policy.type=sata", "--policy.method=sata", "--dataset.repo_id=local/sata_usb_mate",
+           f"--dataset.root={data}", "--steps=2", "--batch_size=4", "--num_workers=0", "--policy.device=cpu",
+           "--policy.push_to_hub=false", "--wandb.enable=false", "--save_freq=2", "--log_freq=1",
+           f"--output_dir={out}"]  # fmt: skip
+    result = subprocess.run(cmd, capture_output=True, text=True, env=env_vars, timeout=900, check=False)
+    assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
+    model_dir = out / "checkpoints" / "000002" / "pretrained_model"
+    assert json.loads((model_dir / "config.json").read_text())["urdf"] == "sata:auto"
+
+    import lerobot_policy_sata  # noqa: F401
+    from sata.policies.sata import SataPolicy
+
+    policy = SataPolicy.from_pretrained(model_dir)
+    assert policy.config.resolved_urdf == "sata:bimanual"
+    ds = LeRobotDataset("local/sata_usb_mate", root=data)
+    frames = [ds[i] for i in (0, len(ds) // 2, len(ds) - 1)]
+    state = torch.stack([f["observation.state"] for f in frames])  # (3, 56) raw joint positions
+    seen = {}
+
+    def keep_poses(module, args):  # the tactile tokenizer's input: (images, poses)
+        seen["poses"] = args[1]
+
+    hook = policy.model.tactile.register_forward_pre_hook(keep_poses)
+    batch = {k: torch.stack([f[k] for f in frames]) for k in frames[0] if k.startswith("observation.")}
+    batch["observation.state"] = state
+    with torch.no_grad():
+        policy.model.tactile_tokens(batch)
+    hook.remove()
+    links = list(policy.config.tactile_features.values())
+    assert len(links) == 10 and seen["poses"].shape[:2] == (3, 10)
+
+    # The reference: the recording simulator's own model, the joints set to each state, MuJoCo's body poses.
+    env = make("usb_mate", cameras=("head",))
+    T_ref = np.zeros((3, 10, 4, 4))
+    for b in range(3):
+        env.set_robot_q(state[b].double().numpy())
+        mujoco.mj_kinematics(env.model, env.data)
+        for s, link in enumerate(links):
+            side = link.split("_")[0] + "_"
+            T_ref[b, s] = np.linalg.solve(body_pose(env.data, f"{side}palm"), body_pose(env.data, link))
+    want = pose_features(torch.as_tensor(T_ref, dtype=torch.float64), policy.config.pose_rotation).float()
+    torch.testing.assert_close(seen["poses"], want, atol=2e-5, rtol=0)
+    # The two hands' sensors are anchored each to its own palm: the same finger of both hands reads nearly the
+    # same pose (mirror hands in the same pinch), not poses 0.46 m apart.
+    thumb_l, thumb_r = links.index("left_thumb_tactile"), links.index("right_thumb_tactile")
+    assert torch.linalg.norm(seen["poses"][:, thumb_l, :3] - seen["poses"][:, thumb_r, :3], dim=-1).max() < 0.08
