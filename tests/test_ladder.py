@@ -33,25 +33,30 @@ def test_privileged_state_is_mujocos_object_poses_in_the_base_frame(task):
     s = obs[ENV_STATE_KEY]
     assert s.shape == env.observation_space[ENV_STATE_KEY].shape and s.dtype == np.float32
     d = env.data
-    T_base = np.eye(4)  # the arm's base body, from MuJoCo
-    T_base[:3, :3] = d.body("base").xmat.reshape(3, 3)
-    T_base[:3, 3] = d.body("base").xpos
-    palm = np.eye(4)
-    palm[:3, :3] = d.body("palm").xmat.reshape(3, 3)
-    palm[:3, 3] = d.body("palm").xpos
+
+    def frame(body: str) -> np.ndarray:
+        T = np.eye(4)  # MuJoCo's pose of the body
+        T[:3, :3] = d.body(body).xmat.reshape(3, 3)
+        T[:3, 3] = d.body(body).xpos
+        return T
+
     n = env.privileged_dim
     assert s.shape == (n + len(env.joint_names),)
     # The joint velocities close it: MuJoCo's qvel of each robot joint, in ROBOT_JOINTS order.
     qvel = [d.qvel[env.model.jnt_dofadr[env.model.joint(j).id]] for j in env.joint_names]
     np.testing.assert_allclose(s[n:], qvel, rtol=1e-6, atol=1e-6)
     assert np.abs(s[n:]).max() > 1e-3  # the arm is moving
-    target = {"card_slide": "deck", "usb_insert": "port", "bulb_install": "socket"}[task]
-    np.testing.assert_allclose(s[:9], _pose9_from_mujoco(d, target, T_base), atol=1e-5)
+    if task == "usb_mate":  # both held objects, each in its own hand's palm
+        np.testing.assert_allclose(s[:9], _pose9_from_mujoco(d, "port", frame("left_palm")), atol=1e-5)
+        np.testing.assert_allclose(s[9:18], _pose9_from_mujoco(d, "plug", frame("right_palm")), atol=1e-5)
+    else:
+        target = {"card_slide": "deck", "usb_insert": "port", "bulb_install": "socket"}[task]
+        np.testing.assert_allclose(s[:9], _pose9_from_mujoco(d, target, frame("base")), atol=1e-5)
     if task == "card_slide":
         assert s[9] == pytest.approx(env.fan_target_rad) and s[10] == pytest.approx(d.qpos[env._hinge_q], abs=1e-6)
-    else:  # the held object in the palm: the in-hand pose
+    elif task != "usb_mate":  # the held object in the palm: the in-hand pose
         held = {"usb_insert": "plug", "bulb_install": "bulb"}[task]
-        np.testing.assert_allclose(s[9:18], _pose9_from_mujoco(d, held, palm), atol=1e-5)
+        np.testing.assert_allclose(s[9:18], _pose9_from_mujoco(d, held, frame("palm")), atol=1e-5)
     env.close()
     # Off by default: a dataset carries no privileged information unless asked to.
     assert ENV_STATE_KEY not in make(task, cameras=()).observation_space.spaces
