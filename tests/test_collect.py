@@ -246,7 +246,7 @@ def test_parallel_collection_records_the_same_episodes(tmp_path):
     make = factory(fail_seeds={1, 4})
     one, two = tmp_path / "one", tmp_path / "two"
     collect("usb_insert", 5, one, env_factory=make, repo_id=REPO, progress=False)
-    collect("usb_insert", 5, two, env_factory=make, repo_id=REPO, progress=False, workers=2)
+    collect("usb_insert", 5, two, env_factory=make, repo_id=REPO, progress=False, workers=2, commit_every=2)
     m1, m2 = load_collection_metadata(one), load_collection_metadata(two)
     assert sorted(e["seed"] for e in m2["episodes"]) == [e["seed"] for e in m1["episodes"]] == [0, 2, 3, 5, 6]
     assert m2["failed"] == m1["failed"] == [{"seed": 1, "end_event": "dropped"}, {"seed": 4, "end_event": "dropped"}]

@@ -388,7 +388,8 @@ def collect(
 
             return collect_parallel(task, episodes, root, want=want, repo_id=repo_id, features=features,
                                     camera_video=camera_video, kind=kind, workers=workers, progress=progress,
-                                    env_factory=env_factory, env_overrides=env_overrides)  # fmt: skip
+                                    env_factory=env_factory, env_overrides=env_overrides,
+                                    commit_every=commit_every)  # fmt: skip
         state = open_collection(root, want, repo_id, features, camera_video)
         if len(state["episodes"]) > episodes:
             raise ValueError(f"{root} already holds {len(state['episodes'])} episodes, more than {episodes} asked for")

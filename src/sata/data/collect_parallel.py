@@ -1,7 +1,7 @@
 """Recording with several processes: ``collect(..., workers=N)`` / ``sata collect --workers N``.
 
 Each worker process runs its own environment and expert and records into its own shard, a complete collection
-of its own (the commit record of ``sata.data.collect``, one writer session per episode) in
+of its own (the commit record of ``sata.data.collect``, one writer session per ``commit_every`` episodes) in
 ``.<out>.shards/<k>`` beside ``--out``. When the collection is complete, the shards are merged into ``--out``
 with LeRobot's ``aggregate_datasets`` (the frames are copied, not re-encoded) and the shards are removed.
 
@@ -60,7 +60,7 @@ class _CoordinatedSeeds:
 
 
 def _worker(conn: Connection, shard_root: Path, task: str, env_factory, env_overrides, want: dict, repo_id: str,
-            features: dict, camera_video: bool, kind: str) -> None:  # fmt: skip
+            features: dict, camera_video: bool, kind: str, commit_every: int) -> None:  # fmt: skip
     """One worker process: its env and expert, recording into ``shard_root`` the seeds the main process sends."""
     env = None
     try:
@@ -74,7 +74,7 @@ def _worker(conn: Connection, shard_root: Path, task: str, env_factory, env_over
             env = (env_factory or default_env_factory)(task)
         state = open_collection(shard_root, want, repo_id, features, camera_video)
         expert = make_expert_of(env, kind)
-        record_sessions(env, expert, state, shard_root, features, 1, _CoordinatedSeeds(conn))
+        record_sessions(env, expert, state, shard_root, features, commit_every, _CoordinatedSeeds(conn))
         conn.send(("stopped",))
     except KeyboardInterrupt:
         pass  # the main process was interrupted too; the shard kept its finished episodes
@@ -91,7 +91,7 @@ def _shard_roots(sdir: Path) -> list[Path]:
 
 def collect_parallel(task: str, episodes: int, root: Path, *, want: dict, repo_id: str, features: dict,
                      camera_video: bool, kind: str, workers: int, progress: bool, env_factory=None,
-                     env_overrides: dict | None = None) -> Path:  # fmt: skip
+                     env_overrides: dict | None = None, commit_every: int = 1) -> Path:  # fmt: skip
     """``collect`` with ``workers`` processes (see the module docstring); ``root`` holds no collection yet."""
     from tqdm import tqdm
 
@@ -157,7 +157,7 @@ def collect_parallel(task: str, episodes: int, root: Path, *, want: dict, repo_i
         for k in range(workers):
             parent, child = ctx.Pipe()
             args = (child, sdir / f"{k:02d}", task, env_factory, env_overrides, want, repo_id, features,
-                    camera_video, kind)  # fmt: skip
+                    camera_video, kind, commit_every)  # fmt: skip
             proc = ctx.Process(target=_worker, args=args, name=f"sata-collect-{k}", daemon=True)
             proc.start()
             child.close()
