@@ -218,7 +218,11 @@ def merge_shards(root: Path, sdir: Path, episodes: int) -> None:
         shutil.rmtree(staging)
     used = [(p, st) for p, st in zip(shards, states, strict=True) if st["episodes"]]
     repo_id = states[0]["repo_id"]
-    aggregate_datasets([repo_id] * len(used), repo_id, roots=[p for p, _ in used], aggr_root=staging)
+    # concatenate_data=False: every shard file is copied as a file of its own. Packing them into larger files
+    # (LeRobot's default) rereads and rewrites the growing file at every append: 200 usb_mate episodes
+    # (13 images a frame) were still merging after 10 minutes.
+    aggregate_datasets([repo_id] * len(used), repo_id, roots=[p for p, _ in used], aggr_root=staging,
+                       concatenate_data=False)  # fmt: skip
     merged_eps: list[dict] = []
     for _, st in used:
         merged_eps.extend({**e, "episode_index": len(merged_eps)} for e in st["episodes"])
