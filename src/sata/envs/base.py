@@ -142,6 +142,9 @@ class SataEnv(gym.Env):
     task_description = ""
     config_class = TaskConfig
     grasped_body: str | None = None  # the body a grasp task holds between thumb and index from reset on
+    # Every body a grasp holds from reset on, with the side of the hand that holds it (two arms); None: the
+    # grasped_body, if any, in the one hand.
+    held_bodies: tuple[tuple[str, str | None], ...] | None = None
     privileged_dim = 0  # length of privileged_state()
     drop_m = 0.01  # a held body that moves this far in the hand (or touches the floor) has been dropped
 
@@ -188,9 +191,10 @@ class SataEnv(gym.Env):
         self.observation_space = gym.spaces.Dict(spaces)
         self.T_world_bases = {side: np.eye(4) for side in self.sides}
         self._step = 0
+        self._held_geoms_of = {body: self.body_geoms(body) for body, _ in self._held()}
+        self._floor_geoms = {self.model.geom("floor").id}
         if self.grasped_body is not None:
-            self._held_geoms = self.body_geoms(self.grasped_body)
-            self._floor_geoms = {self.model.geom("floor").id}
+            self._held_geoms = self._held_geoms_of[self.grasped_body]
 
     # ---- what a task provides ------------------------------------------------------------------------
     def add_objects(self, spec: mujoco.MjSpec) -> None:
@@ -246,8 +250,7 @@ class SataEnv(gym.Env):
         self._place_bases(rng)
         self.robot.reset()
         self.reset_task(rng)
-        if self.grasped_body is not None:
-            self._T_palm_held_start = self.object_in_palm(self.grasped_body)
+        self._T_palm_held_start = {body: self.object_in_palm(body, side) for body, side in self._held()}
         self._step = 0
         self._first_contact_step: int | None = None
         self._best_progress = -math.inf
@@ -387,9 +390,18 @@ class SataEnv(gym.Env):
         return np.linalg.solve(self.palm_pose(side), self.body_pose(body))
 
     def held_dropped(self) -> bool:
-        """The grasped body moved more than ``drop_m`` in the hand since reset, or touches the floor."""
-        moved = np.linalg.norm(self.object_in_palm(self.grasped_body)[:3, 3] - self._T_palm_held_start[:3, 3])
-        return bool(moved > self.drop_m or self.geoms_in_contact(self._held_geoms, self._floor_geoms))
+        """A held body moved more than ``drop_m`` in its hand since reset, or touches the floor."""
+        for body, side in self._held():
+            moved = np.linalg.norm(self.object_in_palm(body, side)[:3, 3] - self._T_palm_held_start[body][:3, 3])
+            if moved > self.drop_m or self.geoms_in_contact(self._held_geoms_of[body], self._floor_geoms):
+                return True
+        return False
+
+    def _held(self) -> tuple[tuple[str, str | None], ...]:
+        """(body, hand side) of every object held from reset on (``held_bodies``, else ``grasped_body``)."""
+        if self.held_bodies is not None:
+            return self.held_bodies
+        return () if self.grasped_body is None else ((self.grasped_body, None),)
 
     def arm_q_for_palm(self, T_world_palm: np.ndarray, q_near: np.ndarray | None = None,
                        side: str | None = None) -> np.ndarray:  # fmt: skip

@@ -51,7 +51,7 @@ from sata.envs.base import SataEnv, TaskEvents, WorkspaceCameraConfig, pose9
 from sata.envs.experts import PoseServoExpert
 from sata.envs.grasp import grasp_in_pinch, object_in_palm
 from sata.robot import ARM_JOINTS
-from sata.sim.robot import PAD_CONTACT
+from sata.sim.robot import set_pad_contact
 
 GRIP_HALF_M = (0.013, 0.006, 0.002)  # the flat grip: along the axis, across it in the pad plane, thickness
 GRIP_X_M = 0.0
@@ -113,8 +113,7 @@ class BulbInstallEnv(SataEnv):
         x_axis = [0.7071068, 0, 0.7071068, 0]  # rotates a geom's z (its axis) onto the bulb's x
         grip = bulb.add_geom(name="bulb_grip", type=mujoco.mjtGeom.mjGEOM_BOX, pos=[GRIP_X_M, 0, 0],
                              size=list(GRIP_HALF_M), mass=0.5 * c.bulb_mass_kg, rgba=[0.95, 0.95, 0.85, 1])  # fmt: skip
-        grip.condim, grip.friction = PAD_CONTACT["condim"], PAD_CONTACT["friction"]
-        grip.solref, grip.solimp = PAD_CONTACT["solref"], PAD_CONTACT["solimp"]
+        set_pad_contact(grip)
         # The glass globe beyond the grip (seen, not touched), and the neck that joins the grip to the base.
         bulb.add_geom(name="bulb_glass", type=mujoco.mjtGeom.mjGEOM_SPHERE, pos=[GLASS_X_M, 0, 0],
                       size=[GLASS_RADIUS_M, 0, 0], contype=0, conaffinity=0, mass=0.1 * c.bulb_mass_kg,

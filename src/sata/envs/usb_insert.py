@@ -26,7 +26,7 @@ from scipy.spatial.transform import Rotation
 from sata.envs.base import SataEnv, TaskEvents, WorkspaceCameraConfig, pose9
 from sata.envs.experts import PoseServoExpert
 from sata.envs.grasp import grasp_in_pinch, object_in_palm
-from sata.sim.robot import PAD_CONTACT
+from sata.sim.robot import set_pad_contact
 
 PLUG_HALF_M = (0.018, 0.006, 0.002)
 SLOT_HALF_M = (0.0065, 0.0025)  # half width (port y) and half height (port z) of the slot
@@ -64,8 +64,7 @@ class UsbInsertEnv(SataEnv):
         plug.add_freejoint(name="plug_free")
         g = plug.add_geom(name="plug_geom", type=mujoco.mjtGeom.mjGEOM_BOX, size=list(PLUG_HALF_M),
                           mass=c.plug_mass_kg, rgba=[0.75, 0.75, 0.8, 1])  # fmt: skip
-        g.condim, g.friction = PAD_CONTACT["condim"], PAD_CONTACT["friction"]
-        g.solref, g.solimp = PAD_CONTACT["solref"], PAD_CONTACT["solimp"]
+        set_pad_contact(g)
         port = spec.worldbody.add_body(name="port", pos=[0.3, 0, 0.2], mocap=True)
         hy, hz, d, w = SLOT_HALF_M[0], SLOT_HALF_M[1], SLOT_DEPTH_M / 2, WALL_M / 2
         walls = {

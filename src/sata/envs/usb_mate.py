@@ -33,7 +33,7 @@ from sata.envs.base import SataEnv, TaskConfig, TaskEvents, pose9
 from sata.envs.experts import PoseServoExpert, pose_error
 from sata.envs.grasp import PINCH_OPEN, acquire_pinches, hand_q
 from sata.envs.usb_insert import PLUG_HALF_M, SLOT_DEPTH_M, WALL_M
-from sata.sim.robot import PAD_CONTACT, SimConfig, _look_quat
+from sata.sim.robot import SimConfig, _look_quat, set_pad_contact
 
 # The slot's half sizes across the port: along y (its short side) and along z (its long side).
 SLOT_HALF_YZ_M = (0.0025, 0.0065)
@@ -83,6 +83,7 @@ class UsbMateEnv(SataEnv):
     name = "usb_mate"
     task_description = "Mate the USB-C plug held in the right hand with the port held in the left hand."
     config_class = UsbMateConfig
+    held_bodies = (("port", "left_"), ("plug", "right_"))
     privileged_dim = 18
 
     def add_objects(self, spec: mujoco.MjSpec) -> None:
@@ -94,7 +95,7 @@ class UsbMateEnv(SataEnv):
         plug.add_freejoint(name="plug_free")
         g = plug.add_geom(name="plug_geom", type=mujoco.mjtGeom.mjGEOM_BOX, size=list(PLUG_HALF_M),
                           mass=c.plug_mass_kg, rgba=[0.75, 0.75, 0.8, 1])  # fmt: skip
-        self._pad_like(g)
+        set_pad_contact(g)
         port = spec.worldbody.add_body(name="port", pos=[0, 0, 1.2])
         port.add_freejoint(name="port_free")
         hy, hz, d, w = SLOT_HALF_YZ_M[0], SLOT_HALF_YZ_M[1], SLOT_DEPTH_M / 2, WALL_M / 2
@@ -112,7 +113,7 @@ class UsbMateEnv(SataEnv):
             wg.friction = [0.3, 0.005, 0.0001]
         plate = port.add_geom(name="port_plate", type=mujoco.mjtGeom.mjGEOM_BOX, pos=[PLATE_X_M, 0, 0],
                               size=list(PLATE_HALF_M), mass=0.5 * c.port_mass_kg, rgba=[0.1, 0.1, 0.12, 1])  # fmt: skip
-        self._pad_like(plate)
+        set_pad_contact(plate)
         # The head camera: fixed, beside the meeting point, looking across the two hands.
         target = np.array([-0.03, 0.0, 0.32])
         pos = target + np.array([-0.22, 0.0, 0.16])
@@ -122,20 +123,11 @@ class UsbMateEnv(SataEnv):
         head.quat = _look_quat(forward=target - pos, up=(0.0, 0.0, 1.0))
         head.fovy = 40.0
 
-    @staticmethod
-    def _pad_like(geom) -> None:
-        """Contact parameters of the fingertip pads on a held object's gripped surface."""
-        geom.condim, geom.friction = PAD_CONTACT["condim"], PAD_CONTACT["friction"]
-        geom.solref, geom.solimp = PAD_CONTACT["solref"], PAD_CONTACT["solimp"]
-
     def __init__(self, config: UsbMateConfig | None = None, **kw):
         super().__init__(config, **kw)
         if self.sides != SIDES:
             raise ValueError(f"usb_mate needs the bimanual robot (SimConfig.robot='bimanual'), got {self.sides}")
-        self._plug_geoms = self.body_geoms("plug")
-        self._port_geoms = self.body_geoms("port")
-        self._floor_geoms = {self.model.geom("floor").id}
-        self.T_world_port = np.eye(4)
+        self._plug_geoms, self._port_geoms = self._held_geoms_of["plug"], self._held_geoms_of["port"]
         # The in-hand poses a grasp with no offset settles to: what the blind expert assumes.
         self._grasp(np.zeros(3), np.zeros(3))
         self.T_palm_port_nominal = self.object_in_palm("port", "left_")
@@ -165,20 +157,11 @@ class UsbMateEnv(SataEnv):
         self.plug_offset = np.array([u() * c.plug_offset_x_m, u() * c.plug_offset_y_m, u() * c.plug_yaw_rad])
         self.port_offset = np.array([u() * c.port_offset_x_m, u() * c.port_offset_y_m, u() * c.port_yaw_rad])
         self._grasp(self.port_offset, self.plug_offset)
-        self._T_palm_start = {b: self.object_in_palm(b, s) for b, s in (("port", "left_"), ("plug", "right_"))}
         self._jam_steps = 0
-        self.T_world_port = self.body_pose("port")
 
     def tip_in_port(self) -> np.ndarray:
         tip = self.body_pose("plug") @ np.array([PLUG_HALF_M[0], 0, 0, 1.0])
         return np.linalg.solve(self.body_pose("port"), tip)[:3]
-
-    def held_dropped(self) -> bool:
-        for body, side in (("port", "left_"), ("plug", "right_")):
-            moved = np.linalg.norm(self.object_in_palm(body, side)[:3, 3] - self._T_palm_start[body][:3, 3])
-            if moved > self.drop_m or self.geoms_in_contact(self.body_geoms(body), self._floor_geoms):
-                return True
-        return False
 
     def evaluate(self) -> TaskEvents:
         c = self.config
@@ -186,13 +169,13 @@ class UsbMateEnv(SataEnv):
         inside = abs(p[1]) < SLOT_HALF_YZ_M[0] and abs(p[2]) < SLOT_HALF_YZ_M[1]
         contact = self.geoms_in_contact(self._plug_geoms, self._port_geoms)
         self._jam_steps = self._jam_steps + 1 if contact and not inside else 0
-        success = inside and p[0] >= c.success_depth_m and not self.held_dropped()
+        dropped = self.held_dropped()
+        success = inside and p[0] >= c.success_depth_m and not dropped
         failure = None
-        if not success:
-            if self.held_dropped():
-                failure = "dropped"
-            elif self._jam_steps >= round(c.jam_s * self.fps):
-                failure = "jammed"
+        if dropped:
+            failure = "dropped"
+        elif not success and self._jam_steps >= round(c.jam_s * self.fps):
+            failure = "jammed"
         progress = max(p[0], 0.0) / c.success_depth_m if inside else 0.0
         return TaskEvents(success=bool(success), failure=failure, contact=contact, progress_m=float(p[0]),
                           progress=float(progress))  # fmt: skip

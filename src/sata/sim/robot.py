@@ -65,6 +65,13 @@ PAD_CONTACT = {
 }
 
 
+def set_pad_contact(geom) -> None:
+    """Gives an MjSpec geom the fingertip pads' contact parameters (``PAD_CONTACT``): the pads themselves, and the
+    gripped surfaces of held objects."""
+    geom.condim, geom.friction = PAD_CONTACT["condim"], PAD_CONTACT["friction"]
+    geom.solref, geom.solimp = PAD_CONTACT["solref"], PAD_CONTACT["solimp"]
+
+
 def _mat_quat(R: np.ndarray) -> list[float]:
     """3x3 rotation -> MuJoCo quaternion (w, x, y, z)."""
     q = np.zeros(4)
@@ -131,10 +138,7 @@ def build_robot_spec(config: SimConfig, add_task: Callable[[mujoco.MjSpec], None
     for geom in spec.geoms:
         parent = geom.parent.name if geom.parent is not None else ""
         if parent in sensors and geom.contype:
-            geom.condim = PAD_CONTACT["condim"]
-            geom.friction = PAD_CONTACT["friction"]
-            geom.solref = PAD_CONTACT["solref"]
-            geom.solimp = PAD_CONTACT["solimp"]
+            set_pad_contact(geom)
     add_tactile_pads(spec, names.sensors, config.tactile)
     # The arm is a kinematic stand-in: its base and wrist shapes are markers, not obstacles.
     markers = {side + b for side in sides for b in ("base", "wrist", *(f"{j}_link" for j in ARM_JOINTS))}
