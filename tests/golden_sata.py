@@ -22,7 +22,8 @@ GOLDEN_FAST_DROPOUT = Path(__file__).parent / "golden" / "sata_cpu_tiny_fast_dro
 
 def compute(fast_dropout: bool = False) -> dict[str, torch.Tensor]:
     torch.set_num_threads(1)
-    policy = make_policy("sata", seed=0, cpu_fast_dropout=fast_dropout)
+    # camera_shift_px=4: the golden files were recorded with the shift (the cpu size's default until session 7).
+    policy = make_policy("sata", seed=0, cpu_fast_dropout=fast_dropout, camera_shift_px=4)
     batch = make_batch(policy.config, seed=0)
     policy.train()
     torch.manual_seed(1)  # the cVAE's sample and dropout

@@ -288,9 +288,9 @@ def test_random_shift_moves_each_image_by_an_integer_offset_within_the_pad():
         offsets.add(hits[0])
     assert len(offsets) > 1  # per-sample offsets, not one for the batch
     assert torch.equal(random_shift(x, 0), x)
-    # The cpu size shifts cameras by 4 px in training; evaluation sees the images as they are.
-    policy = make_policy("sata")
-    assert policy.config.camera_shift_px == 4
+    # A policy that shifts cameras in training sees the images as they are in evaluation (the default is 0).
+    assert make_policy("sata").config.camera_shift_px == 0
+    policy = make_policy("sata", camera_shift_px=4)
     obs = observation(make_batch(policy.config, seed=2, training=False))
     torch.testing.assert_close(policy.predict_action_chunk(obs), policy.predict_action_chunk(obs), rtol=0, atol=0)
 

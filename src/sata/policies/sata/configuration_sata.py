@@ -191,8 +191,10 @@ class SataConfig(PreTrainedConfig):
     cpu_malloc_tuning: bool = True
 
     # Training-time random shift of camera images (DrQ): replicate-pad by this many pixels, crop back at a random
-    # offset per sample. None: 4 for the cpu size (small images, networks from scratch), 0 for paper. Tactile
-    # images are never shifted (their pixels are sensor coordinates).
+    # offset per sample. Tactile images are never shifted (their pixels are sensor coordinates). None: 0 at both
+    # sizes. The cpu size shifted by 4 until session 7: on card_slide's fixed head camera, where the finish is
+    # about one pixel of the card's corner, the unshifted runs did better at equal steps in both pairs measured
+    # (vision_only 25 % against 15 %, sata 10 % against 5 % at 3,000 steps; docs/results.md, sessions 5-6).
     camera_shift_px: int | None = None
 
     # Predict the action chunk as an offset from the current joint state (for the joints that move in the
@@ -251,7 +253,7 @@ class SataConfig(PreTrainedConfig):
             if getattr(self, name) is None:
                 setattr(self, name, default)
         if self.camera_shift_px is None:
-            self.camera_shift_px = 4 if self.size == "cpu" else 0
+            self.camera_shift_px = 0
         if self.camera_shift_px < 0:
             raise ValueError(f"camera_shift_px={self.camera_shift_px}: expected >= 0")
         _choose("tactile_mode", self.tactile_mode, TACTILE_MODES)
