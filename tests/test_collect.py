@@ -283,3 +283,76 @@ def test_parallel_collection_resumes_after_a_worker_fails(tmp_path):
     episodes = frames_by_episode(ds)
     for e in meta["episodes"]:
         assert_episode_matches(episodes[e["episode_index"]], e["seed"])
+
+
+def _fail_on_call(monkeypatch, owner, name: str, call: int, error: BaseException, counts=lambda *a: True) -> None:
+    """``owner.name`` raises ``error`` on its ``call``-th call (1-based) among those ``counts(*args)`` selects,
+    otherwise runs as before."""
+    original = getattr(owner, name)
+    calls = [0]
+
+    def wrapped(*args, **kwargs):
+        if counts(*args):
+            calls[0] += 1
+            if calls[0] == call:
+                raise error
+        return original(*args, **kwargs)
+
+    monkeypatch.setattr(owner, name, wrapped)
+
+
+def _inject_inside_save_episode(monkeypatch, fault: str) -> type[BaseException]:
+    """The third episode's ``save_episode`` is cut off: a full disk while its data parquet is written (pyarrow's
+    own error: errno 28, no file name), or a Ctrl-C after the parquet is written, before LeRobot's metadata."""
+    import pyarrow.parquet as pq
+    from lerobot.datasets.dataset_metadata import LeRobotDatasetMetadata
+
+    if fault == "disk_full":
+        err = OSError(28, "Error writing bytes to file. Detail: [errno 28] No space left on device")
+        data_file = lambda writer, *a: "/data/" in str(writer.where)  # noqa: E731
+        _fail_on_call(monkeypatch, pq.ParquetWriter, "write_table", 3, err, data_file)
+        return OSError
+    _fail_on_call(monkeypatch, LeRobotDatasetMetadata, "save_episode", 3, KeyboardInterrupt())
+    return KeyboardInterrupt
+
+
+@pytest.mark.parametrize("fault", ["disk_full", "keyboard"])
+def test_cut_off_inside_lerobot_save_episode_reports_the_cause_and_rolls_back(tmp_path, monkeypatch, fault):
+    """The cause propagates (not LeRobot's half-consumed buffer's KeyError), the folder is rolled back in the same
+    process (LeRobot opens it at once, with exactly the committed files), and a rerun resumes."""
+    from sata.data.collect import _tracked_files
+
+    root = tmp_path / "ds"
+    with monkeypatch.context() as m:
+        cause = _inject_inside_save_episode(m, fault)
+        with pytest.raises(cause) as info:
+            collect("usb_insert", 4, root, env_factory=factory(), repo_id=REPO, progress=False)
+    if fault == "disk_full":
+        assert info.value.errno == 28
+    meta = load_collection_metadata(root)
+    assert [e["seed"] for e in meta["episodes"]] == [0, 1] and meta["collection_seeds"] == [0, 1]
+    assert _tracked_files(root) == meta["commit"]["files"]
+    assert load(root).num_episodes == 2
+    collect("usb_insert", 4, root, env_factory=factory(), repo_id=REPO, progress=False)
+    ds = load(root)
+    assert ds.num_episodes == 4 and [e["seed"] for e in load_collection_metadata(root)["episodes"]] == [0, 1, 2, 3]
+    episodes = frames_by_episode(ds)
+    for ep in range(4):
+        assert_episode_matches(episodes[ep], seed=ep)
+
+
+def test_cli_collect_full_disk_is_one_line(tmp_path, fake_envs, monkeypatch, capsys):
+    from sata.cli import main
+
+    out = tmp_path / "ds"
+    args = ["collect", "--task", "card_slide", "--episodes", "3", "--out", str(out), "--no-progress"]
+    with monkeypatch.context() as m:
+        _inject_inside_save_episode(m, "disk_full")
+        assert main(args) == 1
+    err = capsys.readouterr().err  # (datasets' progress bars go to stderr too)
+    want = (
+        f"error: no space left on {out}; {out} keeps the 2 episodes committed before; rerun the same command to resume"
+    )
+    assert [line for line in err.splitlines() if "error" in line] == [want]
+    assert main(args) == 0
+    assert [e["seed"] for e in load_collection_metadata(out)["episodes"]] == [0, 2, 3]

@@ -426,6 +426,9 @@ def _run_collect(args: argparse.Namespace) -> int:
     except (CollectionMismatchError, SeedRangeError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    except (OSError, KeyboardInterrupt) as e:  # a full disk, a Ctrl-C: the cause and what was kept, one line
+        print(f"{_collect_failure(e, args.out)}; {_collection_kept(args.out)}", file=sys.stderr)
+        return 130 if isinstance(e, KeyboardInterrupt) else 1
     meta = load_collection_metadata(root)
     seeds = meta["collection_seeds"]
     frames = sum(e["frames"] for e in meta["episodes"])
@@ -435,6 +438,29 @@ def _run_collect(args: argparse.Namespace) -> int:
         f"{seeds[-1] if seeds else '-'}"
     )
     return 0
+
+
+def _collect_failure(e: BaseException, out: str) -> str:
+    import errno
+
+    if isinstance(e, KeyboardInterrupt):
+        return "interrupted"
+    # pyarrow and PIL report a full disk with errno ENOSPC but no file name; name the output folder instead.
+    if e.errno in (errno.ENOSPC, errno.EDQUOT) or "No space left" in str(e):
+        return f"error: no space left on {out}"
+    where = f" ({e.filename})" if e.filename else ""
+    return f"error: {e.strerror or e}{where}"
+
+
+def _collection_kept(out: str) -> str:
+    """What an interrupted collection kept (its last commit), for the one-line message."""
+    from sata.data.collect import load_collection_metadata
+
+    try:
+        n = len(load_collection_metadata(out)["episodes"])
+    except (OSError, ValueError, KeyError):
+        return "nothing was recorded; rerun the same command to start again"
+    return f"{out} keeps the {n} episodes committed before; rerun the same command to resume"
 
 
 def _render_arguments(p: argparse.ArgumentParser) -> None:

@@ -503,18 +503,18 @@ def _session(ds, env, expert, state, root, features, commit_every, source, seed)
                 break
         ok = True
     finally:
-        # Interrupted mid-episode: drop its frames, keep the episodes this session finished.
-        if ds.has_pending_frames():
-            ds.clear_episode_buffer()
+        # Cut off: drop the unfinished episode's frames (inside save_episode LeRobot has already consumed part of
+        # its buffer, so it is only discarded), keep the episodes this session finished. A failure here (a full
+        # disk in finalize) must neither hide the interruption nor skip the rollback.
+        cleanup_error: BaseException | None = None
         try:
+            if saving or ds.has_pending_frames():
+                ds.clear_episode_buffer(delete_images=not saving)
             ds.finalize()
-            finalized = True
-        except Exception:
-            finalized = False
-            if ok:
-                raise
+        except Exception as e:
+            cleanup_error = e
         expected = len(state["episodes"]) + len(new_eps)
-        if finalized and not saving and ds.meta.total_episodes == expected:
+        if cleanup_error is None and not saving and ds.meta.total_episodes == expected:
             state["episodes"].extend(new_eps)
             state["failed"].extend(new_failed)
             used = sorted([e["seed"] for e in new_eps] + [f["seed"] for f in new_failed])
@@ -524,5 +524,7 @@ def _session(ds, env, expert, state, root, features, commit_every, source, seed)
             _recover(root, load_collection_metadata(root))
             state.update(load_collection_metadata(root))
             if ok:
+                if cleanup_error is not None:
+                    raise cleanup_error
                 raise RuntimeError(f"{root}: LeRobot holds {ds.meta.total_episodes} episodes, expected {expected}")
     return new_eps, exhausted
