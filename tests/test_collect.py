@@ -356,3 +356,63 @@ def test_cli_collect_full_disk_is_one_line(tmp_path, fake_envs, monkeypatch, cap
     assert [line for line in err.splitlines() if "error" in line] == [want]
     assert main(args) == 0
     assert [e["seed"] for e in load_collection_metadata(out)["episodes"]] == [0, 2, 3]
+
+
+def _reads_as_recorded(root, seeds) -> bool:
+    """Whether LeRobot opens ``root`` and reads back every frame the fake env emitted for ``seeds``."""
+    try:
+        episodes = frames_by_episode(load(root))
+        for ep, seed in enumerate(seeds):
+            assert_episode_matches(episodes[ep], seed)
+    except Exception:  # any failure to read, or a wrong frame
+        return False
+    return True
+
+
+def _damage(path, how: str) -> None:
+    data = bytearray(path.read_bytes())
+    if how == "truncate":
+        path.write_bytes(bytes(data[: len(data) // 2]))
+    else:  # 16 bytes flipped across the middle half: same size, header and footer intact
+        for i in np.linspace(len(data) // 4, 3 * len(data) // 4, 16).astype(int):
+            data[i] ^= 0xFF
+        path.write_bytes(bytes(data))
+
+
+@pytest.mark.parametrize(
+    ("rel", "how", "old_commit"),
+    [
+        ("data/chunk-000/file-000.parquet", "truncate", False),  # an earlier commit's data
+        ("data/chunk-000/file-001.parquet", "flip", False),  # the last commit's bytes
+        ("meta/episodes/chunk-000/file-001.parquet", "truncate", False),  # the episode index
+        ("data/chunk-000/file-000.parquet", "truncate", True),  # a commit of an older version (no sizes, hashes)
+    ],
+)
+def test_resume_refuses_damaged_committed_files(tmp_path, rel, how, old_commit):
+    """Resuming over a damaged file would report more episodes while LeRobot cannot open the dataset: refused,
+    naming the file, and nothing is recorded over it."""
+    from sata.data.collect import CollectionDamagedError
+    from sata.utils.io import atomic_write_json
+
+    root = tmp_path / "ds"
+    collect("usb_insert", 2, root, env_factory=factory(steps=3), repo_id=REPO, progress=False)
+    if old_commit:
+        meta = load_collection_metadata(root)
+        meta["commit"] = {k: meta["commit"][k] for k in ("id", "files", "snapshot")}
+        atomic_write_json(root / SATA_META, meta)
+    _damage(root / rel, how)
+    assert not _reads_as_recorded(root, seeds=(0, 1))  # the reference: what LeRobot reads of it (if anything)
+    with pytest.raises(CollectionDamagedError, match=rf"{root / rel}: .*(truncated|corrupted|not a readable parquet)"):
+        collect("usb_insert", 3, root, env_factory=factory(steps=3), repo_id=REPO, progress=False)
+    assert len(load_collection_metadata(root)["episodes"]) == 2
+
+
+def test_resume_repairs_a_damaged_info_json(tmp_path):
+    """LeRobot's info.json is one of the files the commit keeps a copy of: a damaged one is restored."""
+    root = tmp_path / "ds"
+    collect("usb_insert", 1, root, env_factory=factory(steps=3), repo_id=REPO, progress=False)
+    _damage(root / "meta/info.json", "truncate")
+    collect("usb_insert", 2, root, env_factory=factory(steps=3), repo_id=REPO, progress=False)
+    ds = load(root)
+    assert ds.num_episodes == 2
+    assert_episode_matches(frames_by_episode(ds)[1], seed=1)

@@ -47,6 +47,11 @@ class CollectionMismatchError(ValueError):
     """The output directory holds a different collection (task, config, expert or features)."""
 
 
+class CollectionDamagedError(ValueError):
+    """A collection's committed files are missing, truncated or corrupt: resuming over them would report
+    episodes that LeRobot cannot read."""
+
+
 # ------------------------------------------------------------------------------------------------
 # tasks and envs
 
@@ -174,6 +179,16 @@ def _fsync(path: Path) -> None:
         os.close(fd)
 
 
+def _sha256(path: Path) -> str:
+    import hashlib
+
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
 def _write_commit(root: Path, state: dict) -> None:
     """Snapshots the rewritten files, then publishes ``state`` with the new commit atomically."""
     cid = state["commit"]["id"] + 1
@@ -189,10 +204,13 @@ def _write_commit(root: Path, state: dict) -> None:
             saved.append(rel)
     files = _tracked_files(root)
     previous = set(state["commit"]["files"])
+    added = {}
     for rel in files:
         if rel not in previous:
             _fsync(root / rel)
-    state["commit"] = {"id": cid, "files": files, "snapshot": saved}
+            added[rel] = _sha256(root / rel)
+    sizes = {rel: (root / rel).stat().st_size for rel in files}
+    state["commit"] = {"id": cid, "files": files, "snapshot": saved, "sizes": sizes, "sha256": added}
     state["updated_at"] = _now()
     atomic_write_json(root / SATA_META, state)
     for old in (root / COMMIT_DIR).iterdir():
@@ -207,7 +225,9 @@ def _recover(root: Path, state: dict) -> None:
     present = set(_tracked_files(root))
     missing = sorted(listed - present)
     if missing:
-        raise RuntimeError(f"{root}: files of the last commit are missing ({missing[:3]} ...); cannot resume")
+        listed_missing = ", ".join(missing[:3]) + (" ..." if len(missing) > 3 else "")
+        raise CollectionDamagedError(f"{root}: {len(missing)} file(s) of the last commit are missing "
+                                     f"({listed_missing}); {_DAMAGED_HINT}")  # fmt: skip
     for rel in sorted(present - listed):
         (root / rel).unlink()
     for d in _TRACKED:  # empty folders left by the removed files
@@ -233,6 +253,60 @@ def _recover(root: Path, state: dict) -> None:
                 shutil.rmtree(old, ignore_errors=True)
 
 
+_DAMAGED_HINT = ("the collection cannot resume over it (LeRobot could not read it either): restore the folder from a "
+                 "copy, or record into a new --out")  # fmt: skip
+
+
+def _parquet_rows(path: Path) -> int:
+    """Rows of a parquet file, read from its footer (a truncated or overwritten file has none)."""
+    import pyarrow.parquet as pq
+
+    return pq.read_metadata(path).num_rows
+
+
+def verify_collection(root: Path, state: dict) -> None:
+    """Checks that the files the last commit lists are the ones it wrote, before anything is recorded over
+    them: sizes (every file), bytes (the files this commit added, by SHA-256), every parquet's footer, and the
+    episode index (meta/episodes and info.json against the commit's episodes). Raises CollectionDamagedError
+    naming the first damaged file."""
+    commit = state["commit"]
+    sizes, hashes = commit.get("sizes", {}), commit.get("sha256", {})  # absent in commits of older versions
+
+    def damaged(rel: str, why: str) -> CollectionDamagedError:
+        return CollectionDamagedError(f"{root / rel}: {why}; {_DAMAGED_HINT}")
+
+    for rel in commit["files"]:
+        size = (root / rel).stat().st_size
+        if rel in sizes and size != sizes[rel]:
+            raise damaged(rel, f"{size} bytes, the last commit wrote {sizes[rel]} (truncated or changed)")
+        if rel in hashes and _sha256(root / rel) != hashes[rel]:
+            raise damaged(rel, "its bytes differ from those the last commit wrote (corrupted)")
+    rows = {"data": 0, "meta/episodes": 0}
+    for rel in [*commit["files"], *commit["snapshot"]]:  # (the snapshot: tasks.parquet once an episode is in)
+        if rel.endswith(".parquet"):
+            try:
+                n = _parquet_rows(root / rel)
+            except Exception as e:  # pyarrow's ArrowInvalid, OSError
+                raise damaged(rel, f"not a readable parquet file ({str(e).splitlines()[0]})") from None
+            for top in rows:
+                if rel.startswith(top + "/"):
+                    rows[top] += n
+    try:
+        info = json.loads((root / "meta/info.json").read_text())
+        info_eps, info_frames = int(info["total_episodes"]), int(info["total_frames"])
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise damaged("meta/info.json", f"not LeRobot's dataset info ({type(e).__name__}: {e})") from None
+    episodes = len(state["episodes"])
+    frames = sum(int(e["frames"]) for e in state["episodes"])
+    for rel, have, want in (("meta/episodes", rows["meta/episodes"], episodes),
+                            ("meta/info.json", info_eps, episodes)):  # fmt: skip
+        if have != want:
+            raise damaged(rel, f"lists {have} episodes, the last commit recorded {want}")
+    for rel, have in (("data", rows["data"]), ("meta/info.json", info_frames)):
+        if have != frames:
+            raise damaged(rel, f"holds {have} frames, the last commit recorded {frames}")
+
+
 def _identity(state: dict) -> dict:
     return {k: state[k] for k in ("task", "task_description", "fps", "expert", "seed_start", "features", "env")}
 
@@ -254,8 +328,13 @@ def _check_same(root: Path, have: dict, want: dict) -> None:
 
 
 def load_collection_metadata(root: str | Path) -> dict:
-    """The ``meta/sata.json`` of a collection."""
-    return json.loads((Path(root) / SATA_META).read_text())
+    """The ``meta/sata.json`` of a collection (a CollectionDamagedError naming it when it is not JSON)."""
+    path = Path(root) / SATA_META
+    try:
+        return json.loads(path.read_text())
+    except (ValueError, UnicodeDecodeError) as e:  # written atomically, so only damage from outside does this
+        raise CollectionDamagedError(f"{path}: not a collection record ({e}); restore it from a copy (the LeRobot "
+                                     "dataset beside it may be intact), or record into a new --out") from None
 
 
 # ------------------------------------------------------------------------------------------------
@@ -295,6 +374,7 @@ def open_collection(root: Path, want: dict, repo_id: str, features: dict, camera
             raise CollectionMismatchError(f"{root / SATA_META}: unknown format {state.get('format')!r}")
         _check_same(root, _identity(state), want)
         _recover(root, state)
+        verify_collection(root, state)
     elif root.exists() and (not root.is_dir() or any(root.iterdir())):
         what = "a LeRobot dataset not recorded by `sata collect`" if (root / "meta/info.json").exists() else (
             "not an empty folder")  # fmt: skip
