@@ -416,3 +416,85 @@ def test_resume_repairs_a_damaged_info_json(tmp_path):
     ds = load(root)
     assert ds.num_episodes == 2
     assert_episode_matches(frames_by_episode(ds)[1], seed=1)
+
+
+def _as_mount_point(monkeypatch, root) -> None:
+    """Makes ``root`` behave like a mount point (a Docker volume root): the kernel refuses to remove or rename
+    it (EBUSY) and renames across it (EXDEV: another filesystem)."""
+    import errno
+    import os
+
+    root = os.path.abspath(root)
+
+    def inside(p) -> bool:
+        p = os.path.abspath(p)
+        return p == root or p.startswith(root + os.sep)
+
+    def guard(original, two_paths: bool):
+        def wrapped(src, dst=None, *args, **kwargs):
+            paths = [src, dst] if two_paths else [src]
+            if any(os.path.abspath(p) == root for p in paths):
+                raise OSError(errno.EBUSY, os.strerror(errno.EBUSY), str(src))
+            if two_paths and inside(src) != inside(dst):
+                raise OSError(errno.EXDEV, os.strerror(errno.EXDEV), str(src))
+            return original(src, dst, *args, **kwargs) if two_paths else original(src, *args, **kwargs)
+
+        return wrapped
+
+    monkeypatch.setattr(os, "replace", guard(os.replace, True))
+    monkeypatch.setattr(os, "rename", guard(os.rename, True))
+    monkeypatch.setattr(os, "rmdir", guard(os.rmdir, False))
+
+
+@pytest.mark.parametrize(("out", "how"), [("symlink", "create"), ("mount", "create"), ("mount", "merge")])
+def test_out_is_a_mount_point_or_a_symlink_to_an_empty_folder(tmp_path, monkeypatch, out, how):
+    """--out that cannot be removed or renamed over: the collection is built inside it and moved in, the folder
+    (or the link) stays, nothing is left beside it, and the collection resumes there. ``merge``: the last step
+    of ``workers=2`` (its shards recorded here in-process, which spawning workers would only make slower)."""
+    from sata.data.collect_parallel import merge_shards, shards_dir
+
+    target = tmp_path / "volume"
+    target.mkdir()
+    root = target
+    if out == "symlink":
+        root = tmp_path / "link"
+        root.symlink_to(target)
+    else:
+        _as_mount_point(monkeypatch, root)
+    if how == "merge":
+        for k in (0, 1):
+            collect("usb_insert", 1, shards_dir(root) / f"{k:02d}", env_factory=factory(steps=3), repo_id=REPO,
+                    seed_start=k, progress=False)  # fmt: skip
+        merge_shards(root, shards_dir(root), 2)
+    else:
+        collect("usb_insert", 2, root, env_factory=factory(steps=3), repo_id=REPO, progress=False)
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted({"volume", root.name})  # no staging, no shards
+    names = {p.name for p in target.iterdir()}
+    assert (out == "symlink") == root.is_symlink() and {"data", "meta"} <= names and not any(n[0] == "." for n in names)
+    collect("usb_insert", 3, root, env_factory=factory(steps=3), repo_id=REPO, progress=False)
+    ds = load(root)
+    assert ds.num_episodes == 3
+    assert sorted(e["seed"] for e in load_collection_metadata(root)["episodes"]) == [0, 1, 2]
+
+
+def test_creation_into_an_existing_folder_cut_off_is_cleared_on_the_rerun(tmp_path, monkeypatch):
+    """Killed while the new collection moves into the existing folder (before its meta/sata.json): the rerun
+    clears what came in and starts again, instead of refusing a non-empty folder."""
+    import os
+
+    root = tmp_path / "volume"
+    root.mkdir()
+    original = os.replace
+
+    def cut_off(src, dst):
+        if str(dst).endswith("meta/sata.json") and "sata.json.pending" in str(src):
+            raise KeyboardInterrupt
+        return original(src, dst)
+
+    with monkeypatch.context() as m:
+        m.setattr(os, "replace", cut_off)
+        with pytest.raises(KeyboardInterrupt):
+            collect("usb_insert", 1, root, env_factory=factory(steps=3), repo_id=REPO, progress=False)
+    assert (root / "meta").is_dir() and not (root / SATA_META).exists()
+    collect("usb_insert", 1, root, env_factory=factory(steps=3), repo_id=REPO, progress=False)
+    assert load(root).num_episodes == 1 and not list(root.glob(".sata-incoming*"))

@@ -341,11 +341,62 @@ def load_collection_metadata(root: str | Path) -> dict:
 # collect
 
 
+_INCOMING = ".sata-incoming"
+"""Prefix of the staging folder of a new collection built inside an existing, empty ``root``."""
+_LEROBOT_ENTRIES = ("meta", "data", "videos", "images")
+
+
+def staging_dir(root: Path, tag: str) -> Path:
+    """Where a new collection for ``root`` is built before ``publish`` moves it there: beside ``root`` when it does
+    not exist (one rename then publishes it), inside it when it does. An existing ``root`` can be a mount point
+    (a Docker volume) or a symlink: neither can be removed or renamed over, and its parent may lie on another
+    filesystem, so ``root`` itself stays and only its contents move."""
+    if root.is_symlink() and not root.exists():
+        raise CollectionMismatchError(f"{root} is a symlink to {os.readlink(root)}, which does not exist")
+    if root.is_dir():
+        return root / f"{_INCOMING}-{tag}"
+    return root.with_name(f".{root.name}.{tag}")
+
+
+def publish(staging: Path, root: Path) -> None:
+    """Moves the finished collection ``staging`` (from ``staging_dir``) to ``root``. Into an existing folder the
+    entries move one by one (renames within one filesystem) and ``meta/sata.json`` comes last: until it is there
+    the folder is no collection, and the next run clears what came in (``clear_stale``)."""
+    if staging.parent != root:
+        os.replace(staging, root)
+        return
+    pending = staging / "sata.json.pending"
+    os.replace(staging / SATA_META, pending)
+    for entry in sorted(staging.iterdir()):
+        if entry != pending:
+            os.replace(entry, root / entry.name)
+    os.replace(pending, root / SATA_META)
+    staging.rmdir()
+
+
+def clear_stale(root: Path) -> None:
+    """Removes what an interrupted creation left: the staging folder beside ``root``, or, inside an existing
+    ``root`` that holds no collection yet, the staging folder and the LeRobot entries it had moved in (``root``
+    was empty when the creation began; anything else in it stays, and the folder is then refused)."""
+    if root.parent.is_dir():
+        for stale in root.parent.glob(f".{root.name}.creating-*"):
+            shutil.rmtree(stale, ignore_errors=True)
+    if not root.is_dir():
+        return
+    incoming = list(root.glob(f"{_INCOMING}-*"))
+    if incoming and not (root / SATA_META).exists():
+        for name in _LEROBOT_ENTRIES:
+            if (root / name).is_dir():
+                shutil.rmtree(root / name)
+    for stale in incoming:
+        shutil.rmtree(stale, ignore_errors=True)
+
+
 def _create(root: Path, repo_id: str, state: dict, features: dict, fps: int, camera_video: bool) -> None:
     """Creates the empty dataset and its first commit in a staging folder, then moves it to ``root``."""
     from lerobot.datasets import LeRobotDataset
 
-    staging = root.with_name(f".{root.name}.creating-{os.getpid()}")
+    staging = staging_dir(root, f"creating-{os.getpid()}")
     if staging.exists():
         shutil.rmtree(staging)
     ds = LeRobotDataset.create(
@@ -353,9 +404,7 @@ def _create(root: Path, repo_id: str, state: dict, features: dict, fps: int, cam
     )
     ds.finalize()
     _write_commit(staging, state)
-    if root.exists():
-        root.rmdir()  # only ever an empty folder here
-    os.replace(staging, root)
+    publish(staging, root)
 
 
 def open_collection(root: Path, want: dict, repo_id: str, features: dict, camera_video: bool) -> dict:
@@ -366,8 +415,7 @@ def open_collection(root: Path, want: dict, repo_id: str, features: dict, camera
 
     import sata
 
-    for stale in root.parent.glob(f".{root.name}.creating-*") if root.parent.is_dir() else ():
-        shutil.rmtree(stale, ignore_errors=True)
+    clear_stale(root)
     if (root / SATA_META).exists():
         state = load_collection_metadata(root)
         if state.get("format") != FORMAT:
@@ -461,6 +509,7 @@ def collect(
         }
         from sata.data.collect_parallel import shards_dir
 
+        clear_stale(root)
         if (root / SATA_META).exists() and shards_dir(root).exists():
             shutil.rmtree(shards_dir(root))  # left by a parallel collection killed after its merge
         if workers > 1 and not (root / SATA_META).exists():  # an existing collection continues in one process

@@ -34,7 +34,9 @@ from sata.data.collect import (
     load_collection_metadata,
     make_expert_of,
     open_collection,
+    publish,
     record_sessions,
+    staging_dir,
 )
 from sata.data.seeds import EVALUATION_SEED_START
 
@@ -213,7 +215,7 @@ def merge_shards(root: Path, sdir: Path, episodes: int) -> None:
 
     shards = _shard_roots(sdir)
     states = [load_collection_metadata(p) for p in shards]
-    staging = root.with_name(f".{root.name}.merging")
+    staging = staging_dir(root, "merging")
     if staging.exists():
         shutil.rmtree(staging)
     used = [(p, st) for p, st in zip(shards, states, strict=True) if st["episodes"]]
@@ -238,7 +240,5 @@ def merge_shards(root: Path, sdir: Path, episodes: int) -> None:
         "commit": {"id": 0, "files": [], "snapshot": []},
     }
     _write_commit(staging, state)
-    if root.exists():
-        root.rmdir()  # only ever an empty folder here
-    os.replace(staging, root)
+    publish(staging, root)
     shutil.rmtree(sdir)
