@@ -6,8 +6,11 @@ import json
 import re
 import subprocess
 import sys
+from pathlib import Path
 
+import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 from sata.cli import main
 
@@ -41,6 +44,58 @@ def test_hand_with_a_user_urdf(capsys, tmp_path):
     out = capsys.readouterr().out
     m = re.search(r"max position error (\S+) m", out)
     assert m and float(m.group(1)) < 1e-9
+
+
+LEAP_LIKE = str(Path(__file__).parent / "fixtures" / "leap_like_hand.urdf")
+LEAP_ARGS = ["hand", "--urdf", LEAP_LIKE, "--base-link", "palm_lower", "--sensors", "index_tip_head", "thumb_tip_head"]
+
+
+def _origin(xyz, rpy) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3] = Rotation.from_euler("xyz", rpy).as_matrix()  # URDF: R = Rz Ry Rx
+    T[:3, 3] = xyz
+    return T
+
+
+def test_hand_on_a_plain_user_urdf_with_fixed_sensor_links_and_no_meshes(capsys):
+    """No <mujoco> tag (MuJoCo would merge the fixed sensor links), absent mesh files (MuJoCo would not load):
+    the comparison runs on an adapted copy and says which meshes it replaced; --pose zero is honoured."""
+    assert main([*LEAP_ARGS, "--pose", "zero"]) == 0
+    out = capsys.readouterr().out
+    assert "joints (3): pose 'zero'" in out
+    assert "note: 4 mesh file(s) not found" in out and "package://leap_hand/meshes/palm_lower.stl" in out
+    m = re.search(r"max position error (\S+) m, max rotation error (\S+) rad", out)
+    assert m and float(m.group(1)) < 1e-9 and float(m.group(2)) < 1e-9
+    # At q = 0 the thumb pad is the product of its two joint origins in the file (the reference, by hand).
+    T = _origin((-0.069, -0.002, -0.030), (0, 1.57, 0)) @ _origin((0, -0.06, -0.015), (0, 0, 3.14))
+    row = next(line for line in out.splitlines() if line.startswith("thumb_tip_head"))
+    np.testing.assert_allclose([float(v) for v in row.split()[1:4]], T[:3, 3] * 1e3, atol=0.006)
+
+
+def test_hand_random_pose_with_urdf_and_pinch_refused(capsys):
+    assert main([*LEAP_ARGS, "--pose", "pinch"]) == 2
+    assert capsys.readouterr().err.strip() == (
+        "error: --pose pinch is the packaged hand's pinch; with --urdf use zero or random"
+    )
+    assert main([*LEAP_ARGS, "--pose", "random", "--seed", "3"]) == 0
+    assert "pose 'random'" in capsys.readouterr().out
+
+
+def test_unknown_urdf_tags_are_one_warning_per_file(caplog, tmp_path):
+    """LEAP Hand's <joint_properties> in every joint: one line naming the tag, once per file and process."""
+    import logging
+    import shutil
+
+    import torch
+
+    from sata.kinematics import SensorKinematics
+
+    urdf = str(shutil.copy(LEAP_LIKE, tmp_path / "hand.urdf"))  # a path this process has not loaded yet
+    with caplog.at_level(logging.WARNING, logger="sata.kinematics.sensor_kinematics"):
+        for _ in range(2):
+            SensorKinematics.from_urdf(urdf, ["1", "3", "12"], "palm_lower", ["index_tip_head"], dtype=torch.float64)
+    warnings = [r.getMessage() for r in caplog.records if "joint_properties" in r.getMessage()]
+    assert warnings == [f"{urdf}: tags that kinematics does not use, ignored: <joint_properties> (3x)"]
 
 
 def test_bench_kinematics_writes_json(tmp_path, capsys):

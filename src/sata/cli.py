@@ -31,8 +31,8 @@ def _hand_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--pose",
         choices=("zero", "pinch", "random"),
-        default="pinch",
-        help="hand joint configuration: all zero, the thumb-index pinch, or uniform within limits",
+        help="hand joint configuration: all zero, the thumb-index pinch (the packaged hand's; its default), or "
+        "uniform within limits (the default with --urdf)",
     )
     p.add_argument("--seed", type=int, default=0, help="seed of --pose random and of the arm configuration")
     p.add_argument("--urdf", help="your own URDF instead of the packaged hand (then give --base-link and --sensors)")
@@ -53,28 +53,38 @@ def _run_hand(args: argparse.Namespace) -> int:
         hand_urdf_path,
         robot_names,
     )
-    from sata.robot.mujoco_reference import load_mujoco_model, mujoco_sensor_poses, rotation_error_rad
+    from sata.robot.mujoco_reference import load_mujoco_reference, mujoco_sensor_poses, rotation_error_rad
 
     rng = np.random.default_rng(args.seed)
     if args.urdf:
         if not args.base_link or not args.sensors:
             print("error: --urdf needs --base-link and --sensors", file=sys.stderr)
             return 2
+        if args.pose == "pinch":
+            print("error: --pose pinch is the packaged hand's pinch; with --urdf use zero or random", file=sys.stderr)
+            return 2
+        pose = args.pose or "random"
         path, base, sensors = args.urdf, args.base_link, list(args.sensors)
-        joints = list(args.joints or read_urdf_tree(path).movable_joints)
         prefixes = [""]
     else:
+        pose = args.pose or "pinch"
         prefixes = ["left_", "right_"] if args.side == "bimanual" else [""]
         path = bimanual_urdf_path() if args.side == "bimanual" else hand_urdf_path(args.side)
         names = robot_names(args.side)
         joints, sensors, base = list(names.joints), list(names.sensors), list(names.bases)
-    kin = SensorKinematics.from_urdf(path, joints, base, sensors, dtype=torch.float64)
+    try:  # a user's URDF, links or joints: one line naming what is wrong
+        if args.urdf:
+            joints = list(args.joints or read_urdf_tree(path).movable_joints)
+        kin = SensorKinematics.from_urdf(path, joints, base, sensors, dtype=torch.float64)
+    except (FileNotFoundError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     lo, hi = (t.numpy() for t in kin.joint_limits())
     lo, hi = np.maximum(lo, -math.pi), np.minimum(hi, math.pi)  # continuous joints: one turn
     q = np.zeros(len(joints))
-    if args.pose == "random" or args.urdf:
+    if pose == "random":
         q = rng.uniform(lo, hi)
-    elif args.pose == "pinch":
+    elif pose == "pinch":
         for p in prefixes:
             for name, value in PINCH_POSE.items():
                 q[joints.index(p + name)] = value
@@ -89,7 +99,7 @@ def _run_hand(args: argparse.Namespace) -> int:
     world = poses.T_world_sensor[0].numpy()
 
     print(f"URDF: {path}")
-    print(f"joints ({len(joints)}): pose {args.pose!r}" + ("" if args.urdf else ", arm at a random configuration"))
+    print(f"joints ({len(joints)}): pose {pose!r}" + ("" if args.urdf else ", arm at a random configuration"))
     print(
         f"\n{'sensor':<22} {'position in hand frame (mm)':>30} {'rotation vector (deg)':>27} "
         f"{'position in world (mm)':>27}"
@@ -104,9 +114,16 @@ def _run_hand(args: argparse.Namespace) -> int:
         )
 
     # The independent check: MuJoCo's body poses of the same URDF.
-    model = load_mujoco_model(path)
-    bases = list(kin.base_links)
-    mj_base, mj_world = mujoco_sensor_poses(model, joints, q[None], bases, sensors)
+    try:
+        ref = load_mujoco_reference(path)
+        mj_base, mj_world = mujoco_sensor_poses(ref.model, joints, q[None], list(kin.base_links), sensors)
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 1
+    if ref.substituted_meshes:
+        shown = ", ".join(ref.substituted_meshes[:3]) + (" ..." if len(ref.substituted_meshes) > 3 else "")
+        print(f"\nnote: {len(ref.substituted_meshes)} mesh file(s) not found or not readable by MuJoCo ({shown}); "
+              "MuJoCo's model uses 1 mm spheres in their place (body poses do not depend on geometry)")  # fmt: skip
     ours = T_base.numpy()
     dp = max(
         np.abs(ours[..., :3, 3] - mj_base[0, :, :3, 3]).max(), np.abs(world[..., :3, 3] - mj_world[0, :, :3, 3]).max()
@@ -114,7 +131,7 @@ def _run_hand(args: argparse.Namespace) -> int:
     dth = rotation_error_rad(ours[:, :3, :3], mj_base[0, :, :3, :3]).max()
     print(f"\nagreement with MuJoCo's body poses: max position error {dp:.2e} m, max rotation error {dth:.2e} rad")
 
-    if args.pose == "pinch" and not args.urdf:
+    if pose == "pinch" and not args.urdf:
         for p in prefixes:
             t, i = sensors.index(p + "thumb_tactile"), sensors.index(p + "index_tactile")
             gap_mm = np.linalg.norm(ours[t, :3, 3] - ours[i, :3, 3]) * 1e3

@@ -333,8 +333,10 @@ def load_collection_metadata(root: str | Path) -> dict:
     try:
         return json.loads(path.read_text())
     except (ValueError, UnicodeDecodeError) as e:  # written atomically, so only damage from outside does this
-        raise CollectionDamagedError(f"{path}: not a collection record ({e}); restore it from a copy (the LeRobot "
-                                     "dataset beside it may be intact), or record into a new --out") from None
+        raise CollectionDamagedError(
+            f"{path}: not a collection record ({e}); restore it from a copy (the LeRobot "
+            "dataset beside it may be intact), or record into a new --out"
+        ) from None
 
 
 # ------------------------------------------------------------------------------------------------

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import re
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 
@@ -68,6 +69,30 @@ def _quiet_urdf_parser(messages: list[str]):
         yield
     finally:
         _xmlr_core.on_error = saved
+
+
+_REPORTED: set[tuple[str, str]] = set()  # (URDF path, message) already logged by this process
+
+
+def _report_parser_messages(path: str, messages: list[str]) -> None:
+    """urdf_parser_py's complaints, once per file and process, with its unknown tags in one line (the LEAP Hand
+    has a <joint_properties> in every joint; none of them matter to kinematics). The <mujoco> tag is expected."""
+    unknown: dict[str, int] = {}
+    other = []
+    for m in messages:
+        found = re.match(r'Unknown tag "([^"]+)"', m)
+        if found:
+            if found.group(1) != "mujoco":
+                unknown[found.group(1)] = unknown.get(found.group(1), 0) + 1
+        elif "mujoco" not in m:
+            other.append(m)
+    if unknown:
+        tags = ", ".join(f"<{t}> ({n}x)" for t, n in unknown.items())
+        other.insert(0, f"tags that kinematics does not use, ignored: {tags}")
+    for m in other:
+        if (path, m) not in _REPORTED:
+            _REPORTED.add((path, m))
+            log.warning("%s: %s", path, m)
 
 
 def _origin_matrix(xyz, rpy) -> np.ndarray:
@@ -321,9 +346,7 @@ class SensorKinematics(ExactConstantsModule):
                 chain = pk.build_chain_from_urdf(tree.text)
         except Exception as e:  # the structure passed our checks, so this is a malformed element
             raise URDFError(f"{tree.path}: pytorch-kinematics could not build the chain: {e!r}") from e
-        for m in messages:
-            if "mujoco" not in m:
-                log.warning("%s: %s", tree.path, m)
+        _report_parser_messages(tree.path, messages)
         module = cls(chain, tree, joint_names, base_links, sensor_links, joint_defaults, backend=backend)
         return module.to(dtype=dtype, device=device)
 
