@@ -123,3 +123,13 @@ def test_cli_render(tmp_path, monkeypatch, capsys):
     assert "6 frames at 30 fps" in capsys.readouterr().out and len(decode(tmp_path / "r.mp4")[0]) == 6
     assert main(["render", "--task", "nope", "--seed", "2", "--out", str(tmp_path / "n.mp4")]) == 2
     assert "known tasks: usb_insert, bulb_install, card_slide" in capsys.readouterr().err
+
+    # --out an existing folder: refused in one line before the episode runs, nothing left behind
+    folder = tmp_path / "videos"
+    folder.mkdir()
+    monkeypatch.setattr(mod, "make", lambda *a, **k: pytest.fail("the episode ran"))
+    assert main(["render", "--task", "bulb_install", "--seed", "2", "--out", str(folder)]) == 2
+    assert capsys.readouterr().err.strip() == (
+        f"error: --out {folder}: {folder} is a folder; expected the path of the mp4 file to write"
+    )
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["r.mp4", "videos"] and not any(folder.iterdir())

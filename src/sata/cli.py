@@ -492,7 +492,11 @@ def _run_render(args: argparse.Namespace) -> int:
         return 2
     from sata.viz.video import render_episode
 
-    info = render_episode(args.task, args.seed, args.out, blind=args.blind)
+    try:
+        info = render_episode(args.task, args.seed, args.out, blind=args.blind)
+    except (ValueError, OSError) as e:  # --out a folder, an unwritable place: one line
+        print(f"error: --out {args.out}: {e}", file=sys.stderr)
+        return 2
     print(
         f"wrote {info['path']}: {info['frames']} frames at {info['fps']} fps ({info['codec']}); "
         f"success {bool(info.get('is_success'))}, end event {info.get('end_event')}"

@@ -139,7 +139,7 @@ class VideoWriter:
     def __init__(self, path: str | Path, fps: int, codec: str | None = None, crf: int = 18):
         import av
 
-        self.path = Path(path)
+        self.path = check_video_path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.fps, self.codec, self.crf = int(fps), codec or pick_codec(), crf
         fd, tmp = tempfile.mkstemp(dir=self.path.parent, prefix=f".{self.path.name}.", suffix=".tmp")
@@ -179,7 +179,11 @@ class VideoWriter:
         for packet in self._stream.encode():
             self._container.mux(packet)
         self._container.close()
-        os.replace(self._tmp, self.path)
+        try:
+            os.replace(self._tmp, self.path)
+        except OSError:
+            self._tmp.unlink(missing_ok=True)
+            raise
         return self.path
 
     def abort(self) -> None:
@@ -195,6 +199,15 @@ class VideoWriter:
             self.close()
         else:
             self.abort()
+
+
+def check_video_path(path: str | Path) -> Path:
+    """``path``, or a ValueError when it is a folder (checked before anything is rendered: the final rename
+    would only fail at the end)."""
+    path = Path(path)
+    if path.is_dir():
+        raise ValueError(f"{path} is a folder; expected the path of the mp4 file to write")
+    return path
 
 
 def write_video(frames: Iterable[np.ndarray], path: str | Path, fps: int, codec: str | None = None) -> Path:
@@ -216,6 +229,7 @@ def render_episode(task: str, seed: int, out_path: str | Path, *, env_factory=No
     codec and path."""
     from sata.data.collect import default_env_factory, rollout
 
+    check_video_path(out_path)
     env = (env_factory or default_env_factory)(task)
     try:
         u = env.unwrapped
