@@ -107,6 +107,30 @@ def test_wrong_joint_vector_width_gives_the_expected_width_and_order():
     assert "width 22" in msg and "(4, 28)" in msg and "'thumb_cmc_abd', 'thumb_cmc_flex'" in msg
 
 
+def test_numpy_and_list_joint_vectors_work_like_tensors():
+    import numpy as np
+
+    kin = hand(joints=HAND_JOINTS)
+    q = np.random.default_rng(0).uniform(-0.3, 0.3, (3, 22))
+    want = kin(torch.from_numpy(q)).T_base_sensor
+    for given in (q, q.tolist()):
+        torch.testing.assert_close(kin(given).T_base_sensor, want, rtol=0, atol=0)
+    with pytest.raises(ValueError, match=r"width 22 .*got shape \(4, 28\)"):  # the tensor's message
+        kin(np.zeros((4, 28)))
+    with pytest.raises(TypeError, match=r"q must be joint positions .*got list"):
+        kin([["a"] * 22])
+
+
+def test_an_integer_joint_name_is_told_to_be_a_string():
+    """LEAP Hand's joints are named "0" ... "15"; 0 is not "0"."""
+    from pathlib import Path
+
+    urdf = Path(__file__).parent / "fixtures" / "leap_like_hand.urdf"
+    with pytest.raises(TypeError, match=r"joint_names\[1\] is 3 \(int\); expected a URDF name as a string, e\.g\. '3'"):
+        SensorKinematics.from_urdf(urdf, ["1", 3], "palm_lower", ["index_tip_head"])
+    assert SensorKinematics.from_urdf(urdf, ["1", "3"], "palm_lower", ["index_tip_head"]).num_joints == 2
+
+
 def test_sensor_not_below_its_base_names_the_file_and_links():
     with pytest.raises(URDFError) as e:
         SensorKinematics.from_urdf(hand_urdf_path(), ROBOT_JOINTS, "index_distal", ["thumb_tactile"])

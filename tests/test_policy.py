@@ -161,6 +161,17 @@ def test_state_width_mismatch_gives_the_expected_width():
         policy.predict_action_chunk(batch)
 
 
+@pytest.mark.parametrize("kind", ["numpy", "list"])
+def test_numpy_or_list_inputs_are_named_with_what_was_expected(kind):
+    policy = make_policy("vision_only")
+    batch = observation(make_batch(policy.config, training=False))
+    state = batch["observation.state"].numpy()
+    batch["observation.state"] = state if kind == "numpy" else state.tolist()
+    with pytest.raises(TypeError, match=rf"'observation.state' is a {'ndarray' if kind == 'numpy' else 'list'}; "
+                       r"expected a torch.Tensor"):  # fmt: skip
+        policy.select_action(batch)
+
+
 def test_unknown_presets_list_the_known_ones():
     with pytest.raises(ValueError, match=r"unknown method 'sata_v2'; known: vision_only, tactile_flat, tactile_global"):
         make_config("sata_v2")

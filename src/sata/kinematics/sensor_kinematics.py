@@ -303,6 +303,14 @@ class SensorKinematics(ExactConstantsModule):
         """
         if backend not in BACKENDS:
             raise ValueError(f"unknown kinematics backend {backend!r}; known: {', '.join(BACKENDS)}")
+        names = {"joint_names": list(joint_names), "sensor_links": list(sensor_links),
+                 "joint_defaults": list(joint_defaults or {}),
+                 "base_link": [base_link] if isinstance(base_link, str) else list(base_link)}  # fmt: skip
+        for arg, values in names.items():
+            for i, n in enumerate(values):
+                if not isinstance(n, str):  # LEAP Hand's joints are named "0", "1", ...: 0 is not "0"
+                    raise TypeError(f"{arg}[{i}] is {n!r} ({type(n).__name__}); expected a URDF name as a string, "
+                                    f"e.g. {str(n)!r}")  # fmt: skip
         tree = read_urdf_tree(urdf_path)
         joint_names = list(joint_names)
         sensor_links = list(sensor_links)
@@ -391,6 +399,12 @@ class SensorKinematics(ExactConstantsModule):
         T_world_root: optional (4, 4) or (*batch, 4, 4) placement of the URDF root in the world
         (a robot base that moves between episodes); identity when omitted.
         """
+        if not torch.is_tensor(q):  # NumPy arrays and lists: the same checks as a tensor, then converted
+            try:
+                q = torch.as_tensor(np.asarray(q, dtype=np.float64))
+            except (TypeError, ValueError) as e:
+                raise TypeError(f"q must be joint positions (a tensor, NumPy array or list of numbers); got "
+                                f"{type(q).__name__} ({e})") from None  # fmt: skip
         if q.ndim < 1 or q.shape[-1] != self.num_joints:
             raise ValueError(
                 f"expected a joint vector of width {self.num_joints} (shape (B, {self.num_joints})) in the order "

@@ -555,6 +555,9 @@ class SataPolicy(PreTrainedPolicy):
             raise KeyError(f"batch lacks {missing}; it has: {sorted(batch)}")
         for key in required:
             value = batch[key]
+            if not torch.is_tensor(value):  # NumPy arrays, lists: what LeRobot's preprocessor turns into tensors
+                raise TypeError(f"{key!r} is a {type(value).__name__}; expected a torch.Tensor (batch first), as "
+                                "the checkpoint's policy_preprocessor makes it")  # fmt: skip
             # Fast path: a finite sum means every element is finite (NaN and inf propagate); a sum that is not
             # finite is either a bad element or an overflow of large finite values, which the full check tells.
             if (
