@@ -498,3 +498,35 @@ def test_creation_into_an_existing_folder_cut_off_is_cleared_on_the_rerun(tmp_pa
     assert (root / "meta").is_dir() and not (root / SATA_META).exists()
     collect("usb_insert", 1, root, env_factory=factory(steps=3), repo_id=REPO, progress=False)
     assert load(root).num_episodes == 1 and not list(root.glob(".sata-incoming*"))
+
+
+def test_a_second_collector_on_the_same_folder_is_refused(tmp_path):
+    """While one process holds the folder (its flock, taken here as a running collector would), another
+    collect is refused at once and writes nothing; once the first is gone, the folder is free."""
+    import fcntl
+    import os
+
+    from sata.data.collect import CollectionBusyError
+
+    root = tmp_path / "ds"
+    collect("usb_insert", 1, root, env_factory=factory(steps=3), repo_id=REPO, progress=False)
+    before = sorted(p.relative_to(root).as_posix() for p in root.rglob("*"))
+    fd = os.open(root, os.O_RDONLY)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        with pytest.raises(CollectionBusyError, match=rf"{root}: another `sata collect` is recording into"):
+            collect("usb_insert", 2, root, env_factory=factory(steps=3), repo_id=REPO, progress=False)
+    finally:
+        os.close(fd)
+    assert sorted(p.relative_to(root).as_posix() for p in root.rglob("*")) == before
+    collect("usb_insert", 2, root, env_factory=factory(steps=3), repo_id=REPO, progress=False)
+    assert load(root).num_episodes == 2
+
+
+def test_another_repo_id_on_resume_is_refused(tmp_path):
+    root = tmp_path / "ds"
+    collect("usb_insert", 1, root, env_factory=factory(steps=3), repo_id=REPO, progress=False)
+    with pytest.raises(CollectionMismatchError, match=r"recorded with --repo-id 'local/fake', not 'me/other'"):
+        collect("usb_insert", 2, root, env_factory=factory(steps=3), repo_id="me/other", progress=False)
+    collect("usb_insert", 2, root, env_factory=factory(steps=3), progress=False)  # none given: the recorded one
+    assert load_collection_metadata(root)["repo_id"] == REPO and load(root).num_episodes == 2

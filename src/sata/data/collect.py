@@ -18,6 +18,7 @@ from its last finished episode with the same seeds.
 
 from __future__ import annotations
 
+import contextlib
 import datetime as _dt
 import json
 import math
@@ -483,7 +484,7 @@ def collect(
                          f"{workers}")  # fmt: skip
     collection_seeds(1, start=seed_start)  # a start outside the collection range fails here
     root = Path(out_dir)
-    repo_id = repo_id or f"local/sata_{task}"
+    asked_repo_id, repo_id = repo_id, repo_id or f"local/sata_{task}"
     if env_overrides and env_factory is not None:
         raise ValueError("give env_factory or env_overrides, not both")
     if env_overrides:
@@ -511,24 +512,59 @@ def collect(
         }
         from sata.data.collect_parallel import shards_dir
 
-        clear_stale(root)
-        if (root / SATA_META).exists() and shards_dir(root).exists():
-            shutil.rmtree(shards_dir(root))  # left by a parallel collection killed after its merge
-        if workers > 1 and not (root / SATA_META).exists():  # an existing collection continues in one process
-            from sata.data.collect_parallel import collect_parallel
+        with collection_lock(root):
+            clear_stale(root)
+            if (root / SATA_META).exists() and shards_dir(root).exists():
+                shutil.rmtree(shards_dir(root))  # left by a parallel collection killed after its merge
+            if asked_repo_id and (root / SATA_META).exists():
+                recorded = load_collection_metadata(root).get("repo_id")
+                if recorded != asked_repo_id:
+                    raise CollectionMismatchError(f"{root} was recorded with --repo-id {recorded!r}, not "
+                                                  f"{asked_repo_id!r}; resume it without --repo-id (or with that "
+                                                  "one), or record into a new --out")  # fmt: skip
+            if workers > 1 and not (root / SATA_META).exists():  # an existing collection continues in one process
+                from sata.data.collect_parallel import collect_parallel
 
-            return collect_parallel(task, episodes, root, want=want, repo_id=repo_id, features=features,
-                                    camera_video=camera_video, kind=kind, workers=workers, progress=progress,
-                                    env_factory=env_factory, env_overrides=env_overrides,
-                                    commit_every=commit_every)  # fmt: skip
-        state = open_collection(root, want, repo_id, features, camera_video)
-        if len(state["episodes"]) > episodes:
-            raise ValueError(f"{root} already holds {len(state['episodes'])} episodes, more than {episodes} asked for")
-        state["target_episodes"] = int(episodes)
-        _record(env, state, root, episodes, features, kind, progress, commit_every)
+                return collect_parallel(task, episodes, root, want=want, repo_id=repo_id, features=features,
+                                        camera_video=camera_video, kind=kind, workers=workers, progress=progress,
+                                        env_factory=env_factory, env_overrides=env_overrides,
+                                        commit_every=commit_every)  # fmt: skip
+            state = open_collection(root, want, repo_id, features, camera_video)
+            if len(state["episodes"]) > episodes:
+                raise ValueError(f"{root} already holds {len(state['episodes'])} episodes, more than {episodes} "
+                                 "asked for")  # fmt: skip
+            state["target_episodes"] = int(episodes)
+            _record(env, state, root, episodes, features, kind, progress, commit_every)
     finally:
         env.close()
     return root
+
+
+class CollectionBusyError(ValueError):
+    """Another process is recording into the same folder."""
+
+
+@contextlib.contextmanager
+def collection_lock(root: Path):
+    """Holds an exclusive ``flock`` on the folder ``root`` itself (created when missing, removed again if it is
+    still empty at the end) while a collection writes into it: a second collector on the same folder is
+    refused at once. The lock goes with the process, so a killed run never leaves it behind."""
+    import fcntl
+
+    created = not root.exists()
+    root.mkdir(parents=True, exist_ok=True)
+    fd = os.open(root, os.O_RDONLY)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise CollectionBusyError(f"{root}: another `sata collect` is recording into this folder; wait for it "
+                                      "to finish (rerunning then resumes), or use another --out") from None  # fmt: skip
+        yield
+    finally:
+        os.close(fd)  # releases the lock
+        if created and root.is_dir() and not any(root.iterdir()):
+            root.rmdir()
 
 
 class SequentialSeeds:
