@@ -80,3 +80,21 @@ def test_lerobot_train_then_reload_and_select_action(tmp_path):
     policy.reset()
     action = post(policy.select_action(pre(obs)))
     assert action.shape == (1, len(ROBOT_JOINTS)) and torch.isfinite(action).all()
+
+
+def test_torchcodec_fallback_is_one_line_per_process(caplog):
+    """Without a system FFmpeg, LeRobot logs torchcodec's whole loading traceback on every dataset open before
+    falling back to PyAV; ``import sata`` makes that one line, once."""
+    import logging
+
+    from lerobot.utils.import_utils import get_safe_default_video_backend
+
+    import sata  # noqa: F401  (installs the filter)
+
+    with caplog.at_level(logging.WARNING):
+        backends = [get_safe_default_video_backend() for _ in range(3)]
+    texts = [r.getMessage() for r in caplog.records if "torchcodec" in r.getMessage()]
+    if backends[0] == "torchcodec":  # a machine with FFmpeg: nothing to say
+        assert texts == []
+    else:
+        assert backends == ["pyav"] * 3 and len(texts) <= 1 and all("\n" not in t for t in texts)

@@ -27,4 +27,13 @@ def _late_egl() -> None:
 
 _late_egl()
 
+
+def _quiet_lerobot() -> None:
+    from sata.utils import lerobot_logs
+
+    lerobot_logs.install()
+
+
+_quiet_lerobot()
+
 __version__ = "0.1.0"
