@@ -10,6 +10,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 import torch
 
 from sata.robot import FINGERS, ROBOT_JOINTS
@@ -98,3 +99,23 @@ def test_torchcodec_fallback_is_one_line_per_process(caplog):
         assert texts == []
     else:
         assert backends == ["pyav"] * 3 and len(texts) <= 1 and all("\n" not in t for t in texts)
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [["--policy.type=sata", "--policy.method=bogus"], ["--policy.type", "sata", "--policy.method", "bogus"]],
+)
+def test_train_entry_names_an_unknown_method_with_the_known_ones(argv, monkeypatch, capsys):
+    """draccus reports SataConfig's ValueError as "Couldn't instantiate class SataConfig"; ours is kept."""
+    from sata.experiments import train_entry
+
+    monkeypatch.setattr(sys, "argv", ["train_entry", *argv, "--dataset.repo_id=x"])
+    monkeypatch.setattr(train_entry, "install", lambda: pytest.fail("training started"))
+    with pytest.raises(SystemExit) as e:
+        train_entry.main()
+    assert e.value.code == 2
+    from sata.policies.sata import METHODS
+
+    assert capsys.readouterr().err.strip() == (
+        f"error: --policy.method=bogus: unknown method 'bogus'; known: {', '.join(METHODS)}"
+    )

@@ -38,7 +38,40 @@ def install() -> None:
         dataset_reader.DatasetReader._query_hf_dataset = fast_query_hf_dataset
 
 
+def check_policy_choices(argv: list[str]) -> str | None:
+    """The error for a ``--policy.<field>=<name>`` of ``--policy.type=sata`` that names no known choice, else None.
+
+    draccus turns the ValueError that SataConfig raises for it into "Couldn't instantiate class SataConfig using
+    the given arguments", which names neither the field nor the known names; this says what ours says."""
+    pairs, i = [], 0
+    while i < len(argv):  # --key=value and --key value
+        key, sep, value = argv[i].partition("=")
+        if not sep and i + 1 < len(argv) and not argv[i + 1].startswith("--"):
+            value, i = argv[i + 1], i + 1
+        pairs.append((key, value))
+        i += 1
+    if ("--policy.type", "sata") not in pairs:
+        return None
+    from sata.policies.sata.configuration_sata import _choose, choices
+
+    known = choices()
+    for key, value in pairs:
+        name = key.removeprefix("--policy.")
+        if key.startswith("--policy.") and name in known:
+            try:
+                _choose(name, value, known[name])
+            except ValueError as e:
+                return f"--policy.{name}={value}: {e}"
+    return None
+
+
 def main() -> None:
+    import sys
+
+    error = check_policy_choices(sys.argv[1:])
+    if error:
+        print(f"error: {error}", file=sys.stderr)
+        raise SystemExit(2)
     install()
     from lerobot.scripts.lerobot_train import main as lerobot_train_main
 

@@ -83,6 +83,14 @@ ANCHOR_FRAMES = ("hand", "world")
 BACKBONES = ("cnn", "resnet18", "resnet34")
 
 
+def choices() -> dict[str, tuple]:
+    """The SataConfig fields that take one of a few names, with those names (``--policy.<field>``)."""
+    return {"method": tuple(METHODS), "size": tuple(SIZES), "tactile_mode": TACTILE_MODES,
+            "pose_usage": POSE_USAGES, "pose_encoding": POSE_ENCODINGS, "fusion": FUSIONS,
+            "anchor_frame": ANCHOR_FRAMES, "backbone": BACKBONES, "tactile_backbone": BACKBONES,
+            "pose_rotation": ("rotvec", "rot6d"), "cpu_dtype": ("float32", "bfloat16", "auto")}  # fmt: skip
+
+
 def _choose(name: str, value: object, known: tuple) -> None:
     if value not in known:
         raise ValueError(f"unknown {name} {value!r}; known: {', '.join(map(str, known))}")
