@@ -283,3 +283,250 @@ def test_parallel_collection_resumes_after_a_worker_fails(tmp_path):
     episodes = frames_by_episode(ds)
     for e in meta["episodes"]:
         assert_episode_matches(episodes[e["episode_index"]], e["seed"])
+
+
+def _fail_on_call(monkeypatch, owner, name: str, call: int, error: BaseException, counts=lambda *a: True) -> None:
+    """``owner.name`` raises ``error`` on its ``call``-th call (1-based) among those ``counts(*args)`` selects,
+    otherwise runs as before."""
+    original = getattr(owner, name)
+    calls = [0]
+
+    def wrapped(*args, **kwargs):
+        if counts(*args):
+            calls[0] += 1
+            if calls[0] == call:
+                raise error
+        return original(*args, **kwargs)
+
+    monkeypatch.setattr(owner, name, wrapped)
+
+
+def _inject_inside_save_episode(monkeypatch, fault: str) -> type[BaseException]:
+    """The third episode's ``save_episode`` is cut off: a full disk while its data parquet is written (pyarrow's
+    own error: errno 28, no file name), or a Ctrl-C after the parquet is written, before LeRobot's metadata."""
+    import pyarrow.parquet as pq
+    from lerobot.datasets.dataset_metadata import LeRobotDatasetMetadata
+
+    if fault == "disk_full":
+        err = OSError(28, "Error writing bytes to file. Detail: [errno 28] No space left on device")
+        data_file = lambda writer, *a: "/data/" in str(writer.where)  # noqa: E731
+        _fail_on_call(monkeypatch, pq.ParquetWriter, "write_table", 3, err, data_file)
+        return OSError
+    _fail_on_call(monkeypatch, LeRobotDatasetMetadata, "save_episode", 3, KeyboardInterrupt())
+    return KeyboardInterrupt
+
+
+@pytest.mark.parametrize("fault", ["disk_full", "keyboard"])
+def test_cut_off_inside_lerobot_save_episode_reports_the_cause_and_rolls_back(tmp_path, monkeypatch, fault):
+    """The cause propagates (not LeRobot's half-consumed buffer's KeyError), the folder is rolled back in the same
+    process (LeRobot opens it at once, with exactly the committed files), and a rerun resumes."""
+    from sata.data.collect import _tracked_files
+
+    root = tmp_path / "ds"
+    with monkeypatch.context() as m:
+        cause = _inject_inside_save_episode(m, fault)
+        with pytest.raises(cause) as info:
+            collect("usb_insert", 4, root, env_factory=factory(), repo_id=REPO, progress=False)
+    if fault == "disk_full":
+        assert info.value.errno == 28
+    meta = load_collection_metadata(root)
+    assert [e["seed"] for e in meta["episodes"]] == [0, 1] and meta["collection_seeds"] == [0, 1]
+    assert _tracked_files(root) == meta["commit"]["files"]
+    assert load(root).num_episodes == 2
+    collect("usb_insert", 4, root, env_factory=factory(), repo_id=REPO, progress=False)
+    ds = load(root)
+    assert ds.num_episodes == 4 and [e["seed"] for e in load_collection_metadata(root)["episodes"]] == [0, 1, 2, 3]
+    episodes = frames_by_episode(ds)
+    for ep in range(4):
+        assert_episode_matches(episodes[ep], seed=ep)
+
+
+def test_cli_collect_full_disk_is_one_line(tmp_path, fake_envs, monkeypatch, capsys):
+    from sata.cli import main
+
+    out = tmp_path / "ds"
+    args = ["collect", "--task", "card_slide", "--episodes", "3", "--out", str(out), "--no-progress"]
+    with monkeypatch.context() as m:
+        _inject_inside_save_episode(m, "disk_full")
+        assert main(args) == 1
+    err = capsys.readouterr().err  # (datasets' progress bars go to stderr too)
+    want = (
+        f"error: no space left on {out}; {out} keeps the 2 episodes committed before; rerun the same command to resume"
+    )
+    assert [line for line in err.splitlines() if "error" in line] == [want]
+    assert main(args) == 0
+    assert [e["seed"] for e in load_collection_metadata(out)["episodes"]] == [0, 2, 3]
+
+
+def _reads_as_recorded(root, seeds) -> bool:
+    """Whether LeRobot opens ``root`` and reads back every frame the fake env emitted for ``seeds``."""
+    try:
+        episodes = frames_by_episode(load(root))
+        for ep, seed in enumerate(seeds):
+            assert_episode_matches(episodes[ep], seed)
+    except Exception:  # any failure to read, or a wrong frame
+        return False
+    return True
+
+
+def _damage(path, how: str) -> None:
+    data = bytearray(path.read_bytes())
+    if how == "truncate":
+        path.write_bytes(bytes(data[: len(data) // 2]))
+    else:  # 16 bytes flipped across the middle half: same size, header and footer intact
+        for i in np.linspace(len(data) // 4, 3 * len(data) // 4, 16).astype(int):
+            data[i] ^= 0xFF
+        path.write_bytes(bytes(data))
+
+
+@pytest.mark.parametrize(
+    ("rel", "how", "old_commit"),
+    [
+        ("data/chunk-000/file-000.parquet", "truncate", False),  # an earlier commit's data
+        ("data/chunk-000/file-001.parquet", "flip", False),  # the last commit's bytes
+        ("meta/episodes/chunk-000/file-001.parquet", "truncate", False),  # the episode index
+        ("data/chunk-000/file-000.parquet", "truncate", True),  # a commit of an older version (no sizes, hashes)
+    ],
+)
+def test_resume_refuses_damaged_committed_files(tmp_path, rel, how, old_commit):
+    """Resuming over a damaged file would report more episodes while LeRobot cannot open the dataset: refused,
+    naming the file, and nothing is recorded over it."""
+    from sata.data.collect import CollectionDamagedError
+    from sata.utils.io import atomic_write_json
+
+    root = tmp_path / "ds"
+    collect("usb_insert", 2, root, env_factory=factory(steps=3), repo_id=REPO, progress=False)
+    if old_commit:
+        meta = load_collection_metadata(root)
+        meta["commit"] = {k: meta["commit"][k] for k in ("id", "files", "snapshot")}
+        atomic_write_json(root / SATA_META, meta)
+    _damage(root / rel, how)
+    assert not _reads_as_recorded(root, seeds=(0, 1))  # the reference: what LeRobot reads of it (if anything)
+    with pytest.raises(CollectionDamagedError, match=rf"{root / rel}: .*(truncated|corrupted|not a readable parquet)"):
+        collect("usb_insert", 3, root, env_factory=factory(steps=3), repo_id=REPO, progress=False)
+    assert len(load_collection_metadata(root)["episodes"]) == 2
+
+
+def test_resume_repairs_a_damaged_info_json(tmp_path):
+    """LeRobot's info.json is one of the files the commit keeps a copy of: a damaged one is restored."""
+    root = tmp_path / "ds"
+    collect("usb_insert", 1, root, env_factory=factory(steps=3), repo_id=REPO, progress=False)
+    _damage(root / "meta/info.json", "truncate")
+    collect("usb_insert", 2, root, env_factory=factory(steps=3), repo_id=REPO, progress=False)
+    ds = load(root)
+    assert ds.num_episodes == 2
+    assert_episode_matches(frames_by_episode(ds)[1], seed=1)
+
+
+def _as_mount_point(monkeypatch, root) -> None:
+    """Makes ``root`` behave like a mount point (a Docker volume root): the kernel refuses to remove or rename
+    it (EBUSY) and renames across it (EXDEV: another filesystem)."""
+    import errno
+    import os
+
+    root = os.path.abspath(root)
+
+    def inside(p) -> bool:
+        p = os.path.abspath(p)
+        return p == root or p.startswith(root + os.sep)
+
+    def guard(original, two_paths: bool):
+        def wrapped(src, dst=None, *args, **kwargs):
+            paths = [src, dst] if two_paths else [src]
+            if any(os.path.abspath(p) == root for p in paths):
+                raise OSError(errno.EBUSY, os.strerror(errno.EBUSY), str(src))
+            if two_paths and inside(src) != inside(dst):
+                raise OSError(errno.EXDEV, os.strerror(errno.EXDEV), str(src))
+            return original(src, dst, *args, **kwargs) if two_paths else original(src, *args, **kwargs)
+
+        return wrapped
+
+    monkeypatch.setattr(os, "replace", guard(os.replace, True))
+    monkeypatch.setattr(os, "rename", guard(os.rename, True))
+    monkeypatch.setattr(os, "rmdir", guard(os.rmdir, False))
+
+
+@pytest.mark.parametrize(("out", "how"), [("symlink", "create"), ("mount", "create"), ("mount", "merge")])
+def test_out_is_a_mount_point_or_a_symlink_to_an_empty_folder(tmp_path, monkeypatch, out, how):
+    """--out that cannot be removed or renamed over: the collection is built inside it and moved in, the folder
+    (or the link) stays, nothing is left beside it, and the collection resumes there. ``merge``: the last step
+    of ``workers=2`` (its shards recorded here in-process, which spawning workers would only make slower)."""
+    from sata.data.collect_parallel import merge_shards, shards_dir
+
+    target = tmp_path / "volume"
+    target.mkdir()
+    root = target
+    if out == "symlink":
+        root = tmp_path / "link"
+        root.symlink_to(target)
+    else:
+        _as_mount_point(monkeypatch, root)
+    if how == "merge":
+        for k in (0, 1):
+            collect("usb_insert", 1, shards_dir(root) / f"{k:02d}", env_factory=factory(steps=3), repo_id=REPO,
+                    seed_start=k, progress=False)  # fmt: skip
+        merge_shards(root, shards_dir(root), 2)
+    else:
+        collect("usb_insert", 2, root, env_factory=factory(steps=3), repo_id=REPO, progress=False)
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted({"volume", root.name})  # no staging, no shards
+    names = {p.name for p in target.iterdir()}
+    assert (out == "symlink") == root.is_symlink() and {"data", "meta"} <= names and not any(n[0] == "." for n in names)
+    collect("usb_insert", 3, root, env_factory=factory(steps=3), repo_id=REPO, progress=False)
+    ds = load(root)
+    assert ds.num_episodes == 3
+    assert sorted(e["seed"] for e in load_collection_metadata(root)["episodes"]) == [0, 1, 2]
+
+
+def test_creation_into_an_existing_folder_cut_off_is_cleared_on_the_rerun(tmp_path, monkeypatch):
+    """Killed while the new collection moves into the existing folder (before its meta/sata.json): the rerun
+    clears what came in and starts again, instead of refusing a non-empty folder."""
+    import os
+
+    root = tmp_path / "volume"
+    root.mkdir()
+    original = os.replace
+
+    def cut_off(src, dst):
+        if str(dst).endswith("meta/sata.json") and "sata.json.pending" in str(src):
+            raise KeyboardInterrupt
+        return original(src, dst)
+
+    with monkeypatch.context() as m:
+        m.setattr(os, "replace", cut_off)
+        with pytest.raises(KeyboardInterrupt):
+            collect("usb_insert", 1, root, env_factory=factory(steps=3), repo_id=REPO, progress=False)
+    assert (root / "meta").is_dir() and not (root / SATA_META).exists()
+    collect("usb_insert", 1, root, env_factory=factory(steps=3), repo_id=REPO, progress=False)
+    assert load(root).num_episodes == 1 and not list(root.glob(".sata-incoming*"))
+
+
+def test_a_second_collector_on_the_same_folder_is_refused(tmp_path):
+    """While one process holds the folder (its flock, taken here as a running collector would), another
+    collect is refused at once and writes nothing; once the first is gone, the folder is free."""
+    import fcntl
+    import os
+
+    from sata.data.collect import CollectionBusyError
+
+    root = tmp_path / "ds"
+    collect("usb_insert", 1, root, env_factory=factory(steps=3), repo_id=REPO, progress=False)
+    before = sorted(p.relative_to(root).as_posix() for p in root.rglob("*"))
+    fd = os.open(root, os.O_RDONLY)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        with pytest.raises(CollectionBusyError, match=rf"{root}: another `sata collect` is recording into"):
+            collect("usb_insert", 2, root, env_factory=factory(steps=3), repo_id=REPO, progress=False)
+    finally:
+        os.close(fd)
+    assert sorted(p.relative_to(root).as_posix() for p in root.rglob("*")) == before
+    collect("usb_insert", 2, root, env_factory=factory(steps=3), repo_id=REPO, progress=False)
+    assert load(root).num_episodes == 2
+
+
+def test_another_repo_id_on_resume_is_refused(tmp_path):
+    root = tmp_path / "ds"
+    collect("usb_insert", 1, root, env_factory=factory(steps=3), repo_id=REPO, progress=False)
+    with pytest.raises(CollectionMismatchError, match=r"recorded with --repo-id 'local/fake', not 'me/other'"):
+        collect("usb_insert", 2, root, env_factory=factory(steps=3), repo_id="me/other", progress=False)
+    collect("usb_insert", 2, root, env_factory=factory(steps=3), progress=False)  # none given: the recorded one
+    assert load_collection_metadata(root)["repo_id"] == REPO and load(root).num_episodes == 2

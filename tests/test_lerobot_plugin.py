@@ -10,6 +10,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 import torch
 
 from sata.robot import FINGERS, ROBOT_JOINTS
@@ -80,3 +81,41 @@ def test_lerobot_train_then_reload_and_select_action(tmp_path):
     policy.reset()
     action = post(policy.select_action(pre(obs)))
     assert action.shape == (1, len(ROBOT_JOINTS)) and torch.isfinite(action).all()
+
+
+def test_torchcodec_fallback_is_one_line_per_process(caplog):
+    """Without a system FFmpeg, LeRobot logs torchcodec's whole loading traceback on every dataset open before
+    falling back to PyAV; ``import sata`` makes that one line, once."""
+    import logging
+
+    from lerobot.utils.import_utils import get_safe_default_video_backend
+
+    import sata  # noqa: F401  (installs the filter)
+
+    with caplog.at_level(logging.WARNING):
+        backends = [get_safe_default_video_backend() for _ in range(3)]
+    texts = [r.getMessage() for r in caplog.records if "torchcodec" in r.getMessage()]
+    if backends[0] == "torchcodec":  # a machine with FFmpeg: nothing to say
+        assert texts == []
+    else:
+        assert backends == ["pyav"] * 3 and len(texts) <= 1 and all("\n" not in t for t in texts)
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [["--policy.type=sata", "--policy.method=bogus"], ["--policy.type", "sata", "--policy.method", "bogus"]],
+)
+def test_train_entry_names_an_unknown_method_with_the_known_ones(argv, monkeypatch, capsys):
+    """draccus reports SataConfig's ValueError as "Couldn't instantiate class SataConfig"; ours is kept."""
+    from sata.experiments import train_entry
+
+    monkeypatch.setattr(sys, "argv", ["train_entry", *argv, "--dataset.repo_id=x"])
+    monkeypatch.setattr(train_entry, "install", lambda: pytest.fail("training started"))
+    with pytest.raises(SystemExit) as e:
+        train_entry.main()
+    assert e.value.code == 2
+    from sata.policies.sata import METHODS
+
+    assert capsys.readouterr().err.strip() == (
+        f"error: --policy.method=bogus: unknown method 'bogus'; known: {', '.join(METHODS)}"
+    )

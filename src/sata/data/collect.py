@@ -18,6 +18,7 @@ from its last finished episode with the same seeds.
 
 from __future__ import annotations
 
+import contextlib
 import datetime as _dt
 import json
 import math
@@ -45,6 +46,11 @@ EnvFactory = Callable[[str], Any]
 
 class CollectionMismatchError(ValueError):
     """The output directory holds a different collection (task, config, expert or features)."""
+
+
+class CollectionDamagedError(ValueError):
+    """A collection's committed files are missing, truncated or corrupt: resuming over them would report
+    episodes that LeRobot cannot read."""
 
 
 # ------------------------------------------------------------------------------------------------
@@ -174,6 +180,16 @@ def _fsync(path: Path) -> None:
         os.close(fd)
 
 
+def _sha256(path: Path) -> str:
+    import hashlib
+
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
 def _write_commit(root: Path, state: dict) -> None:
     """Snapshots the rewritten files, then publishes ``state`` with the new commit atomically."""
     cid = state["commit"]["id"] + 1
@@ -189,10 +205,13 @@ def _write_commit(root: Path, state: dict) -> None:
             saved.append(rel)
     files = _tracked_files(root)
     previous = set(state["commit"]["files"])
+    added = {}
     for rel in files:
         if rel not in previous:
             _fsync(root / rel)
-    state["commit"] = {"id": cid, "files": files, "snapshot": saved}
+            added[rel] = _sha256(root / rel)
+    sizes = {rel: (root / rel).stat().st_size for rel in files}
+    state["commit"] = {"id": cid, "files": files, "snapshot": saved, "sizes": sizes, "sha256": added}
     state["updated_at"] = _now()
     atomic_write_json(root / SATA_META, state)
     for old in (root / COMMIT_DIR).iterdir():
@@ -207,7 +226,9 @@ def _recover(root: Path, state: dict) -> None:
     present = set(_tracked_files(root))
     missing = sorted(listed - present)
     if missing:
-        raise RuntimeError(f"{root}: files of the last commit are missing ({missing[:3]} ...); cannot resume")
+        listed_missing = ", ".join(missing[:3]) + (" ..." if len(missing) > 3 else "")
+        raise CollectionDamagedError(f"{root}: {len(missing)} file(s) of the last commit are missing "
+                                     f"({listed_missing}); {_DAMAGED_HINT}")  # fmt: skip
     for rel in sorted(present - listed):
         (root / rel).unlink()
     for d in _TRACKED:  # empty folders left by the removed files
@@ -233,6 +254,60 @@ def _recover(root: Path, state: dict) -> None:
                 shutil.rmtree(old, ignore_errors=True)
 
 
+_DAMAGED_HINT = ("the collection cannot resume over it (LeRobot could not read it either): restore the folder from a "
+                 "copy, or record into a new --out")  # fmt: skip
+
+
+def _parquet_rows(path: Path) -> int:
+    """Rows of a parquet file, read from its footer (a truncated or overwritten file has none)."""
+    import pyarrow.parquet as pq
+
+    return pq.read_metadata(path).num_rows
+
+
+def verify_collection(root: Path, state: dict) -> None:
+    """Checks that the files the last commit lists are the ones it wrote, before anything is recorded over
+    them: sizes (every file), bytes (the files this commit added, by SHA-256), every parquet's footer, and the
+    episode index (meta/episodes and info.json against the commit's episodes). Raises CollectionDamagedError
+    naming the first damaged file."""
+    commit = state["commit"]
+    sizes, hashes = commit.get("sizes", {}), commit.get("sha256", {})  # absent in commits of older versions
+
+    def damaged(rel: str, why: str) -> CollectionDamagedError:
+        return CollectionDamagedError(f"{root / rel}: {why}; {_DAMAGED_HINT}")
+
+    for rel in commit["files"]:
+        size = (root / rel).stat().st_size
+        if rel in sizes and size != sizes[rel]:
+            raise damaged(rel, f"{size} bytes, the last commit wrote {sizes[rel]} (truncated or changed)")
+        if rel in hashes and _sha256(root / rel) != hashes[rel]:
+            raise damaged(rel, "its bytes differ from those the last commit wrote (corrupted)")
+    rows = {"data": 0, "meta/episodes": 0}
+    for rel in [*commit["files"], *commit["snapshot"]]:  # (the snapshot: tasks.parquet once an episode is in)
+        if rel.endswith(".parquet"):
+            try:
+                n = _parquet_rows(root / rel)
+            except Exception as e:  # pyarrow's ArrowInvalid, OSError
+                raise damaged(rel, f"not a readable parquet file ({str(e).splitlines()[0]})") from None
+            for top in rows:
+                if rel.startswith(top + "/"):
+                    rows[top] += n
+    try:
+        info = json.loads((root / "meta/info.json").read_text())
+        info_eps, info_frames = int(info["total_episodes"]), int(info["total_frames"])
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise damaged("meta/info.json", f"not LeRobot's dataset info ({type(e).__name__}: {e})") from None
+    episodes = len(state["episodes"])
+    frames = sum(int(e["frames"]) for e in state["episodes"])
+    for rel, have, want in (("meta/episodes", rows["meta/episodes"], episodes),
+                            ("meta/info.json", info_eps, episodes)):  # fmt: skip
+        if have != want:
+            raise damaged(rel, f"lists {have} episodes, the last commit recorded {want}")
+    for rel, have in (("data", rows["data"]), ("meta/info.json", info_frames)):
+        if have != frames:
+            raise damaged(rel, f"holds {have} frames, the last commit recorded {frames}")
+
+
 def _identity(state: dict) -> dict:
     return {k: state[k] for k in ("task", "task_description", "fps", "expert", "seed_start", "features", "env")}
 
@@ -254,19 +329,77 @@ def _check_same(root: Path, have: dict, want: dict) -> None:
 
 
 def load_collection_metadata(root: str | Path) -> dict:
-    """The ``meta/sata.json`` of a collection."""
-    return json.loads((Path(root) / SATA_META).read_text())
+    """The ``meta/sata.json`` of a collection (a CollectionDamagedError naming it when it is not JSON)."""
+    path = Path(root) / SATA_META
+    try:
+        return json.loads(path.read_text())
+    except (ValueError, UnicodeDecodeError) as e:  # written atomically, so only damage from outside does this
+        raise CollectionDamagedError(
+            f"{path}: not a collection record ({e}); restore it from a copy (the LeRobot "
+            "dataset beside it may be intact), or record into a new --out"
+        ) from None
 
 
 # ------------------------------------------------------------------------------------------------
 # collect
 
 
+_INCOMING = ".sata-incoming"
+"""Prefix of the staging folder of a new collection built inside an existing, empty ``root``."""
+_LEROBOT_ENTRIES = ("meta", "data", "videos", "images")
+
+
+def staging_dir(root: Path, tag: str) -> Path:
+    """Where a new collection for ``root`` is built before ``publish`` moves it there: beside ``root`` when it does
+    not exist (one rename then publishes it), inside it when it does. An existing ``root`` can be a mount point
+    (a Docker volume) or a symlink: neither can be removed or renamed over, and its parent may lie on another
+    filesystem, so ``root`` itself stays and only its contents move."""
+    if root.is_symlink() and not root.exists():
+        raise CollectionMismatchError(f"{root} is a symlink to {os.readlink(root)}, which does not exist")
+    if root.is_dir():
+        return root / f"{_INCOMING}-{tag}"
+    return root.with_name(f".{root.name}.{tag}")
+
+
+def publish(staging: Path, root: Path) -> None:
+    """Moves the finished collection ``staging`` (from ``staging_dir``) to ``root``. Into an existing folder the
+    entries move one by one (renames within one filesystem) and ``meta/sata.json`` comes last: until it is there
+    the folder is no collection, and the next run clears what came in (``clear_stale``)."""
+    if staging.parent != root:
+        os.replace(staging, root)
+        return
+    pending = staging / "sata.json.pending"
+    os.replace(staging / SATA_META, pending)
+    for entry in sorted(staging.iterdir()):
+        if entry != pending:
+            os.replace(entry, root / entry.name)
+    os.replace(pending, root / SATA_META)
+    staging.rmdir()
+
+
+def clear_stale(root: Path) -> None:
+    """Removes what an interrupted creation left: the staging folder beside ``root``, or, inside an existing
+    ``root`` that holds no collection yet, the staging folder and the LeRobot entries it had moved in (``root``
+    was empty when the creation began; anything else in it stays, and the folder is then refused)."""
+    if root.parent.is_dir():
+        for stale in root.parent.glob(f".{root.name}.creating-*"):
+            shutil.rmtree(stale, ignore_errors=True)
+    if not root.is_dir():
+        return
+    incoming = list(root.glob(f"{_INCOMING}-*"))
+    if incoming and not (root / SATA_META).exists():
+        for name in _LEROBOT_ENTRIES:
+            if (root / name).is_dir():
+                shutil.rmtree(root / name)
+    for stale in incoming:
+        shutil.rmtree(stale, ignore_errors=True)
+
+
 def _create(root: Path, repo_id: str, state: dict, features: dict, fps: int, camera_video: bool) -> None:
     """Creates the empty dataset and its first commit in a staging folder, then moves it to ``root``."""
     from lerobot.datasets import LeRobotDataset
 
-    staging = root.with_name(f".{root.name}.creating-{os.getpid()}")
+    staging = staging_dir(root, f"creating-{os.getpid()}")
     if staging.exists():
         shutil.rmtree(staging)
     ds = LeRobotDataset.create(
@@ -274,9 +407,7 @@ def _create(root: Path, repo_id: str, state: dict, features: dict, fps: int, cam
     )
     ds.finalize()
     _write_commit(staging, state)
-    if root.exists():
-        root.rmdir()  # only ever an empty folder here
-    os.replace(staging, root)
+    publish(staging, root)
 
 
 def open_collection(root: Path, want: dict, repo_id: str, features: dict, camera_video: bool) -> dict:
@@ -287,14 +418,14 @@ def open_collection(root: Path, want: dict, repo_id: str, features: dict, camera
 
     import sata
 
-    for stale in root.parent.glob(f".{root.name}.creating-*") if root.parent.is_dir() else ():
-        shutil.rmtree(stale, ignore_errors=True)
+    clear_stale(root)
     if (root / SATA_META).exists():
         state = load_collection_metadata(root)
         if state.get("format") != FORMAT:
             raise CollectionMismatchError(f"{root / SATA_META}: unknown format {state.get('format')!r}")
         _check_same(root, _identity(state), want)
         _recover(root, state)
+        verify_collection(root, state)
     elif root.exists() and (not root.is_dir() or any(root.iterdir())):
         what = "a LeRobot dataset not recorded by `sata collect`" if (root / "meta/info.json").exists() else (
             "not an empty folder")  # fmt: skip
@@ -353,7 +484,7 @@ def collect(
                          f"{workers}")  # fmt: skip
     collection_seeds(1, start=seed_start)  # a start outside the collection range fails here
     root = Path(out_dir)
-    repo_id = repo_id or f"local/sata_{task}"
+    asked_repo_id, repo_id = repo_id, repo_id or f"local/sata_{task}"
     if env_overrides and env_factory is not None:
         raise ValueError("give env_factory or env_overrides, not both")
     if env_overrides:
@@ -381,23 +512,59 @@ def collect(
         }
         from sata.data.collect_parallel import shards_dir
 
-        if (root / SATA_META).exists() and shards_dir(root).exists():
-            shutil.rmtree(shards_dir(root))  # left by a parallel collection killed after its merge
-        if workers > 1 and not (root / SATA_META).exists():  # an existing collection continues in one process
-            from sata.data.collect_parallel import collect_parallel
+        with collection_lock(root):
+            clear_stale(root)
+            if (root / SATA_META).exists() and shards_dir(root).exists():
+                shutil.rmtree(shards_dir(root))  # left by a parallel collection killed after its merge
+            if asked_repo_id and (root / SATA_META).exists():
+                recorded = load_collection_metadata(root).get("repo_id")
+                if recorded != asked_repo_id:
+                    raise CollectionMismatchError(f"{root} was recorded with --repo-id {recorded!r}, not "
+                                                  f"{asked_repo_id!r}; resume it without --repo-id (or with that "
+                                                  "one), or record into a new --out")  # fmt: skip
+            if workers > 1 and not (root / SATA_META).exists():  # an existing collection continues in one process
+                from sata.data.collect_parallel import collect_parallel
 
-            return collect_parallel(task, episodes, root, want=want, repo_id=repo_id, features=features,
-                                    camera_video=camera_video, kind=kind, workers=workers, progress=progress,
-                                    env_factory=env_factory, env_overrides=env_overrides,
-                                    commit_every=commit_every)  # fmt: skip
-        state = open_collection(root, want, repo_id, features, camera_video)
-        if len(state["episodes"]) > episodes:
-            raise ValueError(f"{root} already holds {len(state['episodes'])} episodes, more than {episodes} asked for")
-        state["target_episodes"] = int(episodes)
-        _record(env, state, root, episodes, features, kind, progress, commit_every)
+                return collect_parallel(task, episodes, root, want=want, repo_id=repo_id, features=features,
+                                        camera_video=camera_video, kind=kind, workers=workers, progress=progress,
+                                        env_factory=env_factory, env_overrides=env_overrides,
+                                        commit_every=commit_every)  # fmt: skip
+            state = open_collection(root, want, repo_id, features, camera_video)
+            if len(state["episodes"]) > episodes:
+                raise ValueError(f"{root} already holds {len(state['episodes'])} episodes, more than {episodes} "
+                                 "asked for")  # fmt: skip
+            state["target_episodes"] = int(episodes)
+            _record(env, state, root, episodes, features, kind, progress, commit_every)
     finally:
         env.close()
     return root
+
+
+class CollectionBusyError(ValueError):
+    """Another process is recording into the same folder."""
+
+
+@contextlib.contextmanager
+def collection_lock(root: Path):
+    """Holds an exclusive ``flock`` on the folder ``root`` itself (created when missing, removed again if it is
+    still empty at the end) while a collection writes into it: a second collector on the same folder is
+    refused at once. The lock goes with the process, so a killed run never leaves it behind."""
+    import fcntl
+
+    created = not root.exists()
+    root.mkdir(parents=True, exist_ok=True)
+    fd = os.open(root, os.O_RDONLY)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise CollectionBusyError(f"{root}: another `sata collect` is recording into this folder; wait for it "
+                                      "to finish (rerunning then resumes), or use another --out") from None  # fmt: skip
+        yield
+    finally:
+        os.close(fd)  # releases the lock
+        if created and root.is_dir() and not any(root.iterdir()):
+            root.rmdir()
 
 
 class SequentialSeeds:
@@ -503,18 +670,18 @@ def _session(ds, env, expert, state, root, features, commit_every, source, seed)
                 break
         ok = True
     finally:
-        # Interrupted mid-episode: drop its frames, keep the episodes this session finished.
-        if ds.has_pending_frames():
-            ds.clear_episode_buffer()
+        # Cut off: drop the unfinished episode's frames (inside save_episode LeRobot has already consumed part of
+        # its buffer, so it is only discarded), keep the episodes this session finished. A failure here (a full
+        # disk in finalize) must neither hide the interruption nor skip the rollback.
+        cleanup_error: BaseException | None = None
         try:
+            if saving or ds.has_pending_frames():
+                ds.clear_episode_buffer(delete_images=not saving)
             ds.finalize()
-            finalized = True
-        except Exception:
-            finalized = False
-            if ok:
-                raise
+        except Exception as e:
+            cleanup_error = e
         expected = len(state["episodes"]) + len(new_eps)
-        if finalized and not saving and ds.meta.total_episodes == expected:
+        if cleanup_error is None and not saving and ds.meta.total_episodes == expected:
             state["episodes"].extend(new_eps)
             state["failed"].extend(new_failed)
             used = sorted([e["seed"] for e in new_eps] + [f["seed"] for f in new_failed])
@@ -524,5 +691,7 @@ def _session(ds, env, expert, state, root, features, commit_every, source, seed)
             _recover(root, load_collection_metadata(root))
             state.update(load_collection_metadata(root))
             if ok:
+                if cleanup_error is not None:
+                    raise cleanup_error
                 raise RuntimeError(f"{root}: LeRobot holds {ds.meta.total_episodes} episodes, expected {expected}")
     return new_eps, exhausted
