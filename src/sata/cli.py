@@ -503,8 +503,22 @@ def _benchmark_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--train-threads", type=int, default=1,
                    help="torch threads of lerobot-train (OMP_NUM_THREADS; default 1, robust on shared CPUs; 0: "
                    "torch's default)")  # fmt: skip
+    p.add_argument("--train-processes", type=int, default=1, metavar="N",
+                   help="data-parallel training processes of each run (accelerate launch --num_processes N; on CPU "
+                   "over gloo); --batch-size stays the effective batch, each process takes 1/N of it")  # fmt: skip
     p.add_argument("--only", nargs="+", metavar="TASK/METHOD/SEEDk", help="only these runs (* matches a part)")
     p.add_argument("--shard", metavar="I/N", help="every N-th run from the I-th (0-based), for N processes")
+    from sata.experiments.executors import executor_names
+
+    p.add_argument("--executor", choices=executor_names(), default="local",
+                   help="local: every step here, one after another; ray: every step a Ray task (a local Ray "
+                   "instance, or the cluster of --ray-address; --out must be a folder every node sees)")  # fmt: skip
+    p.add_argument("--ray-address", help="--executor ray: connect to this running cluster (auto, or the head's "
+                   "HOST:PORT), from one of its nodes")  # fmt: skip
+    p.add_argument("--ray-cpus", type=int, help="--executor ray without --ray-address: CPUs of the local instance")
+    p.add_argument("--resources", type=_resource_override, action="append", default=[], metavar="STEP.RESOURCE=N",
+                   help="what a step reserves under --executor ray, e.g. train.num_gpus=0.5, evaluate.num_cpus=4 "
+                   "(steps: collect, train, evaluate; resources: num_cpus, num_gpus; repeatable)")  # fmt: skip
     p.add_argument("--overwrite", action="store_true", help="redo runs whose training configuration changed")
     p.add_argument("--reevaluate", action="store_true",
                    help="evaluate finished runs again, reusing their trained checkpoints (after a change to the "
@@ -514,29 +528,51 @@ def _benchmark_arguments(p: argparse.ArgumentParser) -> None:
                    help="collect the datasets of the selected runs and exit (before starting shards)")  # fmt: skip
 
 
+def _resource_override(text: str) -> tuple[str, str, float]:
+    """STEP.RESOURCE=N, e.g. train.num_gpus=0.5."""
+    key, value = _env_override(text)
+    step, sep, name = key.partition(".")
+    if not sep or not isinstance(value, int | float):
+        raise argparse.ArgumentTypeError(f"expected STEP.RESOURCE=NUMBER (e.g. train.num_gpus=1), got {text!r}")
+    return step, name, value
+
+
 def _run_benchmark(args: argparse.Namespace) -> int:
     from sata.experiments import protocol
+    from sata.experiments.executors import make_executor
 
+    resources: dict[str, dict[str, float]] = {}
+    for step, name, value in args.resources:
+        resources.setdefault(step, {})[name] = value
     try:
+        cfg = protocol.BenchmarkConfig(
+            out=args.out, preset=args.preset, tasks=args.tasks, methods=args.methods, seeds=args.seeds,
+            demos=args.demos, epochs=args.epochs, steps=args.steps, batch_size=args.batch_size, lr=args.lr,
+            eval_episodes=args.eval_episodes, device=args.device, experiment=args.experiment,
+            transfer_shift_m=args.transfer_shift_m, eval_env_overrides=dict(args.eval_env) or None,
+            policy_overrides=dict(args.policy) or None, n_videos=args.videos, eval_workers=args.eval_workers,
+            train_threads=args.train_threads or None, train_processes=args.train_processes, only=args.only,
+            shard=args.shard, overwrite=args.overwrite, reevaluate=args.reevaluate, collect_only=args.collect_only,
+            resource_overrides=resources,
+        )  # fmt: skip
         if args.list:
-            runs = protocol.select(protocol.plan(protocol.PRESETS[args.preset], args.tasks, args.methods,
-                                                 args.seeds, args.experiment), args.only, args.shard)  # fmt: skip
-            for r in runs:
+            for r in cfg.runs():
                 print(protocol.run_dir(args.out, r))
             return 0
-        protocol.run_benchmark(args.out, args.preset, tasks=args.tasks, methods=args.methods, seeds=args.seeds,
-                               demos=args.demos, epochs=args.epochs, steps=args.steps, batch_size=args.batch_size,
-                               lr=args.lr, eval_episodes=args.eval_episodes, device=args.device,
-                               experiment=args.experiment, transfer_shift_m=args.transfer_shift_m,
-                               eval_env_overrides=dict(args.eval_env) or None,
-                               policy_overrides=dict(args.policy) or None, n_videos=args.videos,
-                               eval_workers=args.eval_workers, train_threads=args.train_threads or None,
-                               only=args.only, shard=args.shard,
-                               overwrite=args.overwrite, reevaluate=args.reevaluate,
-                               collect_only=args.collect_only)  # fmt: skip
+        if args.executor == "ray":
+            executor = make_executor("ray", address=args.ray_address, num_cpus=args.ray_cpus)
+        elif args.ray_address or args.ray_cpus:
+            raise ValueError(f"--ray-address and --ray-cpus are options of --executor ray, not {args.executor}")
+        else:
+            executor = make_executor(args.executor)
+        summary = protocol.execute(cfg, executor)
     except (ValueError, protocol.RunConfigMismatchError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    if summary.get("failed"):
+        print(f"error: {len(summary['failed'])} runs failed: {', '.join(summary['failed'])} (their folders hold "
+              "the logs; a rerun resumes them)", file=sys.stderr)  # fmt: skip
+        return 1
     return 0
 
 
