@@ -498,6 +498,8 @@ def _benchmark_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--transfer-shift-m", type=float, default=0.08,
                    help="transfer: the base moves by -shift in y for training, +shift for evaluation")  # fmt: skip
     p.add_argument("--videos", type=int, help="videos of the first evaluation episodes of each run")
+    p.add_argument("--checkpoints", type=int,
+                   help="checkpoints per training: resume points (default: the preset's; only the last is kept)")
     p.add_argument("--device", help="training and evaluation device (default: the preset's)")
     p.add_argument("--eval-workers", type=int, default=1, help="evaluation processes")
     p.add_argument("--train-threads", type=int, default=1,
@@ -550,7 +552,8 @@ def _run_benchmark(args: argparse.Namespace) -> int:
             demos=args.demos, epochs=args.epochs, steps=args.steps, batch_size=args.batch_size, lr=args.lr,
             eval_episodes=args.eval_episodes, device=args.device, experiment=args.experiment,
             transfer_shift_m=args.transfer_shift_m, eval_env_overrides=dict(args.eval_env) or None,
-            policy_overrides=dict(args.policy) or None, n_videos=args.videos, eval_workers=args.eval_workers,
+            policy_overrides=dict(args.policy) or None, n_videos=args.videos, checkpoints=args.checkpoints,
+            eval_workers=args.eval_workers,
             train_threads=args.train_threads or None, train_processes=args.train_processes, only=args.only,
             shard=args.shard, overwrite=args.overwrite, reevaluate=args.reevaluate, collect_only=args.collect_only,
             resource_overrides=resources,

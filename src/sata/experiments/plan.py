@@ -250,6 +250,7 @@ class BenchmarkConfig:
     eval_env_overrides: dict | None = None  # task config overrides at evaluation
     policy_overrides: dict | None = None  # extra --policy.KEY=VALUE of lerobot-train
     n_videos: int | None = None  # videos of the first evaluation episodes of each run
+    checkpoints: int | None = None  # checkpoints per training (resume points); None: the preset's
     eval_workers: int = 1  # evaluation processes of one run
     train_threads: int | None = 1  # OMP_NUM_THREADS of each training process; None: torch's default
     train_processes: int = 1  # data-parallel training processes of one run (accelerate launch --num_processes)
@@ -265,7 +266,11 @@ class BenchmarkConfig:
 
     def __post_init__(self) -> None:
         p = preset_named(self.preset)
-        resolved: dict[str, Any] = {"out": Path(self.out), "preset": p}
+        if self.checkpoints is not None and self.checkpoints != p.checkpoints:
+            if self.checkpoints < 1:
+                raise ValueError(f"checkpoints must be at least 1, got {self.checkpoints}")
+            p = dataclasses.replace(p, checkpoints=self.checkpoints)
+        resolved: dict[str, Any] = {"out": Path(self.out), "preset": p, "checkpoints": p.checkpoints}
         if self.steps is None and self.epochs is None:
             resolved["steps"], resolved["epochs"] = p.steps, p.epochs
         for name in ("demos", "batch_size", "lr", "eval_episodes", "device", "n_videos"):

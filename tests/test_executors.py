@@ -1,0 +1,163 @@
+"""The benchmark's executors and data-parallel training, tiny (usb_insert, 2 demonstrations, a few training steps
+at batch 2, one 1-second evaluation episode):
+
+- the demo preset, shortened, through the Ray executor on a local 2-CPU Ray instance writes the same evaluation
+  results, loss curves and tables as the local executor (the reference: the code path test_benchmark_e2e.py
+  checks);
+- a benchmark killed mid-training under Ray leaves no training behind, and a rerun resumes it from its
+  checkpoint;
+- a 2-process ``accelerate launch`` training on CPU (gloo) runs, saves its one checkpoint, and its loss falls.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from sata.experiments import protocol
+from sata.experiments.steps import last_checkpoint, parse_loss
+
+TINY = dict(tasks=["usb_insert"], methods=["sata", "vision_only"], seeds=[0], demos=2, steps=2, batch_size=2,
+            eval_episodes=1, eval_env_overrides={"episode_s": 1.0}, n_videos=0)  # fmt: skip
+RUNS = ("usb_insert/sata/seed0", "usb_insert/vision_only/seed0")
+
+
+def _results(out) -> dict:
+    """What must not depend on the executor: every run's trained weights, evaluation (less wall-clock times and
+    paths), loss curve, and the tables."""
+    from safetensors.torch import load_file
+
+    found = {}
+    for key in RUNS:
+        rdir = out / "runs" / key
+        ev = json.loads((rdir / "eval.json").read_text())
+        ev.pop("wall_s"), ev.pop("policy_path")
+        for record in ev["episode_records"]:
+            record.pop("wall_s")
+        loss = json.loads((rdir / "loss.json").read_text())
+        weights = load_file(rdir / "train/checkpoints/last/pretrained_model/model.safetensors")
+        found[key] = {
+            "eval": json.dumps(ev, sort_keys=True),  # as text: NaN (no success, no time) equals NaN
+            "loss": {k: loss[k] for k in ("steps", "loss", "l1_loss", "kld_loss", "grdn")},
+            "weights": {k: hashlib.sha256(v.numpy().tobytes()).hexdigest() for k, v in weights.items()},  # bit for bit
+        }
+    found["table1.csv"] = (out / "tables/table1.csv").read_text()
+    return found
+
+
+@pytest.fixture(scope="module")
+def local_benchmark(tmp_path_factory):
+    out = tmp_path_factory.mktemp("local") / "bench"
+    summary = protocol.run_benchmark(out, "demo", print_fn=lambda s: None, **TINY)
+    assert [r["status"] for r in summary["runs"]] == ["ran", "ran"]
+    return out
+
+
+def test_ray_executor_gives_the_local_executors_results(local_benchmark, tmp_path):
+    """The shortened demo preset on a local 2-CPU Ray instance (both trainings side by side): the same weights,
+    evaluations, loss curves and tables as the local executor."""
+    out = tmp_path / "bench"
+    lines: list[str] = []
+    ray_options = {"executor": "ray", "executor_options": {"num_cpus": 2}}
+    summary = protocol.run_benchmark(out, "demo", print_fn=lines.append, **ray_options, **TINY)
+    assert [(r["key"], r["status"]) for r in summary["runs"]] == [(k, "ran") for k in RUNS]
+    assert summary["failed"] == []
+    assert _results(out) == _results(local_benchmark)
+    # Progress as the local executor reports it: which run, k of n, and an ETA.
+    assert any(line.startswith("[1/2 usb_insert/sata/seed0] training sata") and "ETA" in line for line in lines)
+    assert any(line.startswith("[2/2 usb_insert/vision_only/seed0] eval.json:") for line in lines)
+
+
+
+def _trainings(out) -> list[int]:
+    """Pids of lerobot-train processes writing under ``out``."""
+    pids = []
+    for pid in os.listdir("/proc"):
+        if pid.isdigit():
+            try:
+                cmd = Path(f"/proc/{pid}/cmdline").read_bytes().decode(errors="replace")
+            except OSError:
+                continue
+            if "sata.experiments.train_entry" in cmd and str(out) in cmd:
+                pids.append(int(pid))
+    return pids
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+def test_killed_under_ray_resumes(local_benchmark, tmp_path):
+    """SIGKILL to a Ray benchmark mid-training: no training is left running, and a rerun resumes the run from its
+    last checkpoint and finishes it. The other run of the plan fails (its folder holds something else) without
+    stopping it, and is reported."""
+    out = tmp_path / "bench"
+    (out / "data").mkdir(parents=True)
+    os.symlink(local_benchmark / "data/usb_insert", out / "data/usb_insert")  # the same demonstrations
+    bad = out / "runs/usb_insert/vision_only/seed0"
+    bad.mkdir(parents=True)
+    (bad / "notes.txt").write_text("not a run")
+    args = [sys.executable, "-m", "sata.cli", "benchmark", "--preset", "demo", "--out", str(out), "--executor", "ray",
+            "--ray-cpus", "2", "--demos", "2", "--steps", "24", "--checkpoints", "4", "--batch-size", "2",
+            "--eval-episodes", "1", "--eval-env", "episode_s=1.0", "--videos", "0"]  # fmt: skip
+    rdir = out / "runs/usb_insert/sata/seed0"
+    train = rdir / "train"
+    proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 300
+        while not (train.exists() and (have := last_checkpoint(train)) and have[1] >= 6):
+            assert proc.poll() is None and time.monotonic() < deadline, "no checkpoint before the benchmark ended"
+            time.sleep(0.2)
+        proc.send_signal(signal.SIGKILL)  # the hardest stop: no handler runs in the driver
+        proc.wait(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    deadline = time.monotonic() + 60
+    while _trainings(out) and time.monotonic() < deadline:  # Ray's workers, and their trainings, die with it
+        time.sleep(0.5)
+    assert _trainings(out) == []
+    stopped_at = last_checkpoint(train)[1]
+    assert 6 <= stopped_at < 24 and not (rdir / "eval.json").exists()
+
+    done = subprocess.run(args, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 1, done.stderr[-3000:]  # the tampered run failed, and only it
+    assert "1 runs failed: usb_insert/vision_only/seed0" in done.stderr
+    assert "1 of 2 runs finished; 1 failed: usb_insert/vision_only/seed0 (train: RunConfigMismatchError" in done.stdout
+    log = (rdir / "train.log").read_text()
+    assert f"session start_step={stopped_at} " in log and "--resume=true" in log
+    assert last_checkpoint(train)[1] == 24 and (rdir / "eval.json").is_file()
+    assert parse_loss(log)["steps"] == list(range(1, 25))  # both sessions' steps, each logged once
+    assert sorted(p.name for p in bad.iterdir()) == ["notes.txt"]  # left as it was
+
+
+def test_two_process_accelerate_training_on_cpu(local_benchmark, tmp_path):
+    """``train_processes=2``: accelerate launches two ranks (gloo on CPU); batch 4 is 2 a process."""
+    data_root = next((local_benchmark / "data").iterdir())
+    meta = json.loads((data_root / "meta/sata.json").read_text())
+    data = {"root": str(data_root), "repo_id": meta["repo_id"], "episodes": [0, 1], "expert": "privileged",
+            "all_episodes": True, "frames": sum(e["frames"] for e in meta["episodes"])}  # fmt: skip
+    preset = dataclasses.replace(protocol.PRESETS["demo"], checkpoints=1)
+    spec = protocol.RunSpec("usb_insert", "sata", 0)
+    config = protocol.resolve_config(spec, preset, data, demos=2, epochs=None, steps=12, batch_size=4, lr=1e-4,
+                                     device="cpu", eval_episodes=1)  # fmt: skip
+    config.update(train_threads=1, train_processes=2)
+    rdir = tmp_path / "run"
+    rdir.mkdir()
+    config["train_command"] = protocol.train_command(config, rdir / "train")
+    assert "--batch_size=2" in config["train_command"] and "--num_processes=2" in config["train_command"]
+    info = protocol.train_run(rdir, config)
+    assert info["step"] == 12
+    log = (rdir / "train.log").read_text()
+    assert "Effective batch size: 2 x 2 = 4" in log  # two ranks of 2 samples each
+    ckpts = sorted(p.name for p in (rdir / "train/checkpoints").iterdir())
+    assert ckpts == ["000012", "last"]
+    assert (rdir / "train/checkpoints/last/pretrained_model/model.safetensors").is_file()
+    loss = parse_loss(log)["loss"]
+    assert len(loss) == 12 and sum(loss[-3:]) < sum(loss[:3]), loss
