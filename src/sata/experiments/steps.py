@@ -46,6 +46,7 @@ from sata.utils.io import atomic_write_json
 # ------------------------------------------------------------------------------------------------
 # collect
 
+
 def ensure_dataset(task: str, demos: int, root: Path, env_overrides: dict | None = None,
                    progress: bool = True, expert: str = "privileged") -> dict:  # fmt: skip
     """Collects (or resumes, or reuses) ``demos`` demonstrations; returns the episodes and frames to train on

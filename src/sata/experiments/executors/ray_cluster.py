@@ -194,10 +194,8 @@ class RayExecutor(Executor):
                     if what == "collect":
                         datasets_left -= 1
                         datasets[subject.key] = value
-                        if value["new_demos"]:
+                        if value["new_demos"]:  # (the task itself said "demonstrations ready")
                             est.note("demo", value["wall_s"] / value["new_demos"])
-                        prog.say(f"demonstrations ready: {subject.task}, {len(value['episodes'])} episodes, "
-                                 f"{value['frames']} frames ({_hms(value['wall_s'])})")  # fmt: skip
                     elif what == "train":
                         self._trained(value, prog, est, cfg)
                     elif subject.key not in results:
