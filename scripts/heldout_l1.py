@@ -14,7 +14,7 @@ import json
 from pathlib import Path
 
 import torch
-from lerobot.datasets import LeRobotDataset
+from lerobot.datasets import LeRobotDataset, LeRobotDatasetMetadata
 
 import lerobot_policy_sata  # noqa: F401  (registers the sata policy type)
 from sata.eval.rollout import load_policy
@@ -22,7 +22,8 @@ from sata.eval.rollout import load_policy
 
 def mean_l1(policy, pre, root: str, episodes: list[int] | None) -> tuple[float, int]:
     """The policy's masked L1 (its own training loss without the KL term) averaged over every frame."""
-    delta = {"action": [i / 30 for i in policy.config.action_delta_indices]}
+    fps = LeRobotDatasetMetadata("local/heldout", root=root).fps
+    delta = {"action": [i / fps for i in policy.config.action_delta_indices]}
     ds = LeRobotDataset("local/heldout", root=root, delta_timestamps=delta, episodes=episodes)
     loader = torch.utils.data.DataLoader(ds, batch_size=64, shuffle=False, num_workers=0)
     total, n = 0.0, 0
