@@ -1,6 +1,7 @@
 """Every registered task: it builds, resets with a seed, matches its declared observation spec, stays finite
-under zero and random actions, reads touch exactly where MuJoCo has pad contacts, replays a seed exactly, and
-its scripted expert succeeds; the arm's inverse kinematics agrees with MuJoCo's palm pose."""
+under zero and random actions, passes gymnasium's check_env, reads touch exactly where MuJoCo has pad contacts,
+replays a seed exactly, and its scripted expert succeeds; the arm's inverse kinematics
+agrees with MuJoCo's palm pose."""
 
 from __future__ import annotations
 
@@ -117,6 +118,20 @@ def test_same_seed_same_episode(env):
     for fa, fb in zip(a, b, strict=True):
         for k in fa:
             np.testing.assert_array_equal(fa[k], fb[k], err_msg=k)
+
+
+def test_gymnasium_check_env_passes(env):
+    """gymnasium's own checker (spaces, reset/step signatures, seeding and determinism of obs and info) finds
+    nothing but its advice to normalise the action space (ours is in joint units by contract)."""
+    import warnings
+
+    from gymnasium.utils.env_checker import check_env
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        check_env(env, skip_render_check=True)
+    other = [str(w.message) for w in caught if "symmetric and normalized space" not in str(w.message)]
+    assert not other, other
 
 
 @pytest.mark.parametrize("task", TASKS)

@@ -77,7 +77,6 @@ def test_ray_executor_gives_the_local_executors_results(local_benchmark, tmp_pat
     assert any(line.startswith("[2/2 usb_insert/vision_only/seed0] eval.json:") for line in lines)
 
 
-
 def _trainings(out) -> list[int]:
     """Pids of lerobot-train processes writing under ``out``."""
     pids = []

@@ -119,3 +119,20 @@ def test_train_entry_names_an_unknown_method_with_the_known_ones(argv, monkeypat
     assert capsys.readouterr().err.strip() == (
         f"error: --policy.method=bogus: unknown method 'bogus'; known: {', '.join(METHODS)}"
     )
+
+
+@pytest.mark.parametrize(("flag", "expected"), [
+    ("--policy.method=bogus", "unknown method 'bogus'; known: vision_only, tactile_flat"),
+    ("--policy.dim_model=66", "dim_model (66) must be a multiple of n_heads (4)"),
+])  # fmt: skip
+def test_lerobot_parser_keeps_our_config_errors(flag, expected):
+    """`lerobot-train` parses its arguments with draccus, which turns a ValueError from a config's __post_init__
+    into "Couldn't instantiate class SataConfig"; ours must reach the user with the field and the known names."""
+    import draccus
+    from lerobot.configs.train import TrainPipelineConfig
+
+    import sata.policies.sata  # noqa: F401  (registers --policy.type=sata)
+
+    with pytest.raises(draccus.utils.ParsingError) as e:  # lerobot-train prints it as "error: <message>"
+        draccus.parse(TrainPipelineConfig, args=["--policy.type=sata", flag, "--dataset.repo_id=local/x"])
+    assert expected in str(e.value), str(e.value)

@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from policy_fixtures import CAMERA, ENV_STATE, TACTILE_KEYS, make_batch, make_config, make_policy, observation
-from sata.policies.sata import METHODS, SataConfig, SataPolicy
+from sata.policies.sata import METHODS, SataConfig, SataConfigError, SataPolicy
 from sata.robot import ARM_JOINTS, ROBOT_JOINTS
 
 
@@ -173,10 +173,12 @@ def test_numpy_or_list_inputs_are_named_with_what_was_expected(kind):
 
 
 def test_unknown_presets_list_the_known_ones():
-    with pytest.raises(ValueError, match=r"unknown method 'sata_v2'; known: vision_only, tactile_flat, tactile_global"):
+    with pytest.raises(SataConfigError, match=r"unknown method 'sata_v2'; known: vision_only, tactile_flat, tactile_"):
         make_config("sata_v2")
-    with pytest.raises(ValueError, match=r"unknown size 'huge'; known: paper, cpu"):
+    with pytest.raises(SataConfigError, match=r"unknown size 'huge'; known: paper, cpu"):
         SataConfig(size="huge")
+    with pytest.raises(SataConfigError, match=r"dim_model \(100\) must be a multiple of n_heads \(8\)"):
+        SataConfig(dim_model=100, n_heads=8)
 
 
 def test_a_dataset_without_tactile_images_is_told_what_it_has():

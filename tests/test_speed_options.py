@@ -14,6 +14,7 @@ import torch
 import torch.nn.functional as F
 
 from policy_fixtures import make_batch, make_policy, observation
+from sata.policies.sata import SataConfigError
 
 
 def _loss_grads_actions(policy, batch):
@@ -76,7 +77,7 @@ def test_bf16_autocast_outputs_float32_close_to_float32():
     assert rb[0].dtype == torch.float32 and rb[2].dtype == torch.float32
     torch.testing.assert_close(rb[0], ra[0], rtol=2e-2, atol=0)  # bf16 has an 8-bit mantissa
     assert (rb[2] - ra[2]).abs().max() < 0.1 * ra[2].abs().max()
-    with pytest.raises(ValueError, match="cpu_dtype"):
+    with pytest.raises(SataConfigError, match="cpu_dtype"):
         make_policy("sata", cpu_dtype="float16")
 
 

@@ -328,7 +328,9 @@ class SataEnv(gym.Env):
             "is_success": success,
             # A success with no contact before it (a clean insertion) has nothing to back off from: it counts.
             "first_contact_success": success and not self._backed_off,
-            "completion_time_s": self._success_step * self.dt_s if success else math.nan,
+            # None (not NaN) before a success: NaN != NaN, so gymnasium's check_env would call a NaN info
+            # non-deterministic.
+            "completion_time_s": self._success_step * self.dt_s if success else None,
             "end_event": self._end_event,
             "first_contact_time_s": None if self._first_contact_step is None else self._first_contact_step * self.dt_s,
             "time_s": self._step * self.dt_s,

@@ -52,7 +52,7 @@ def check_policy_choices(argv: list[str]) -> str | None:
         i += 1
     if ("--policy.type", "sata") not in pairs:
         return None
-    from sata.policies.sata.configuration_sata import _choose, choices
+    from sata.policies.sata.configuration_sata import SataConfigError, _choose, choices
 
     known = choices()
     for key, value in pairs:
@@ -60,7 +60,7 @@ def check_policy_choices(argv: list[str]) -> str | None:
         if key.startswith("--policy.") and name in known:
             try:
                 _choose(name, value, known[name])
-            except ValueError as e:
+            except SataConfigError as e:
                 return f"--policy.{name}={value}: {e}"
     return None
 

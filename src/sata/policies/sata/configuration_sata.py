@@ -91,9 +91,17 @@ def choices() -> dict[str, tuple]:
             "pose_rotation": ("rotvec", "rot6d"), "cpu_dtype": ("float32", "bfloat16", "auto")}  # fmt: skip
 
 
+class SataConfigError(Exception):
+    """A SataConfig field that is unknown or inconsistent; the message names the field and what was expected.
+
+    Deliberately not a ValueError: draccus (the parser behind ``lerobot-train``) replaces a ValueError or TypeError
+    raised while it builds a config with "Couldn't instantiate class SataConfig", which loses the message; any
+    other exception's message reaches the user."""
+
+
 def _choose(name: str, value: object, known: tuple) -> None:
     if value not in known:
-        raise ValueError(f"unknown {name} {value!r}; known: {', '.join(map(str, known))}")
+        raise SataConfigError(f"unknown {name} {value!r}; known: {', '.join(map(str, known))}")
 
 
 @PreTrainedConfig.register_subclass("sata")
@@ -249,6 +257,13 @@ class SataConfig(PreTrainedConfig):
 
     def __post_init__(self) -> None:
         super().__post_init__()
+        try:
+            self._resolve_presets_and_check()
+        except ValueError as e:  # a SataConfigError, whatever raised it (see that class for why)
+            raise SataConfigError(str(e)) from None
+
+    def _resolve_presets_and_check(self) -> None:
+        """Fills the None fields from the method and size presets, then checks every field."""
         _choose("method", self.method, tuple(METHODS))
         _choose("size", self.size, tuple(SIZES))
         for preset in (METHODS[self.method], SIZES[self.size]):
