@@ -1,7 +1,7 @@
-"""Faults injected into `sata collect`, N times each: how many were survived with nothing lost, how many got a
-clear error (issue 14's reliability figure; docs/reliability.md).
+"""Faults injected into `sata collect` and into training, N times each: how many were survived with nothing
+lost, how many got a clear error (issue 14's reliability figure; docs/reliability.md).
 
-    PYTHONPATH=src python scripts/reliability.py --n 5 [--json out.json]
+    PYTHONPATH=src python scripts/reliability.py --n 5 [--faults ...] [--json out.json]
 
 It records with the fake env of tests/fake_env.py (everything it emits is a pure function of (seed, step), so
 every frame read back can be checked), 3 episodes of 8 steps. Faults:
@@ -12,6 +12,19 @@ every frame read back can be checked), 3 episodes of 8 steps. Faults:
 After each fault the same collection is rerun to 3 episodes. Survived: the rerun ends with 3 episodes, seeds
 0, 1, 2, every frame as emitted. Clear error: the rerun refused in one line (a ValueError naming the file).
 Other: anything else (a traceback, or a dataset that does not read back as recorded).
+
+Training faults (a `sata benchmark` run's training step, ``sata.experiments.steps.train_run``: real
+`lerobot-train`, `sata` at the cpu preset with chunks of 8, batch 2, 30 steps, a checkpoint every 6, on a tiny
+LeRobot dataset of 2 episodes x 20 random frames):
+- train-sigint, train-sigkill: the signal to the process running train_run at a uniformly random moment
+  between the first checkpoint's appearance and the end of an uninterrupted run (measured first); SIGKILL
+  leaves lerobot-train to die by PR_SET_PDEATHSIG, wherever it is (inside a checkpoint write included);
+- ckpt-truncate, ckpt-flip: after a run stopped at step 18, one random file of its newest checkpoint cut to
+  half, or 16 of its bytes flipped.
+After each fault train_run is called again to step 30. Survived: it ends at step 30 with an intact checkpoint
+that SataPolicy.from_pretrained loads, having resumed from the newest checkpoint that was intact before the
+rerun (for damage: the one before the damaged one). Other: a traceback, a restart from an older checkpoint
+than the newest intact one, or a final checkpoint that does not load.
 """
 
 from __future__ import annotations
@@ -142,7 +155,106 @@ def _damage(root: Path, how: str, rng: random.Random) -> str:
     return _rerun(root)
 
 
-FAULTS = ("sigint", "sigkill", "enospc", "truncate", "flip")
+TRAIN_STEPS, TRAIN_EVERY = 30, 6
+
+
+def _tiny_dataset(root: Path) -> None:
+    from test_lerobot_plugin import make_tiny_dataset
+
+    make_tiny_dataset(root)
+
+
+def _train_config(data: Path, steps: int = TRAIN_STEPS) -> dict:
+    return {"task": "tiny", "method": "sata", "size": "cpu", "seed": 0, "steps": steps, "batch_size": 2,
+            "lr": 1e-4, "device": "cpu", "checkpoints": steps // TRAIN_EVERY, "train_threads": 1,
+            "dataset": {"root": str(data), "repo_id": "local/sata_tiny"},
+            "policy_overrides": {"chunk_size": 8, "n_action_steps": 4}}  # fmt: skip
+
+
+TRAIN_CHILD = """
+import json, sys
+from pathlib import Path
+from sata.experiments.steps import train_run
+Path(sys.argv[1]).mkdir(parents=True, exist_ok=True)
+train_run(Path(sys.argv[1]), json.loads(sys.argv[2]))
+"""
+
+
+def _trainings_of(rdir: Path) -> bool:
+    """Whether a process still runs with ``rdir`` on its command line (a lerobot-train dying after its parent)."""
+    out = subprocess.run(["pgrep", "-f", str(rdir)], capture_output=True, text=True)
+    return bool(out.stdout.strip())
+
+
+def _intact_step(rdir: Path) -> int:
+    from sata.experiments.steps import last_checkpoint
+
+    have = last_checkpoint(rdir / "train") if (rdir / "train").exists() else None
+    return have[1] if have else 0
+
+
+def _train_rerun(rdir: Path, data: Path, expect_start: int) -> str:
+    """train_run again to TRAIN_STEPS; classifies the outcome."""
+    import re
+
+    from sata.experiments.steps import last_checkpoint, train_run
+
+    try:
+        train_run(rdir, _train_config(data))
+        model, step = last_checkpoint(rdir / "train")
+        from sata.policies.sata import SataPolicy
+
+        SataPolicy.from_pretrained(model)
+    except ValueError as e:
+        return "clear error" if "\n" not in str(e) else "other"
+    except Exception as e:
+        print(f"[{rdir.name}] other: {type(e).__name__}: {str(e)[:300]}", file=sys.stderr)
+        return "other"
+    starts = [int(m) for m in re.findall(r"session start_step=(\d+)", (rdir / "train.log").read_text())]
+    if step == TRAIN_STEPS and starts and starts[-1] == expect_start:
+        return "survived"
+    print(f"[{rdir.name}] other: ended at step {step}, resumed from {starts[-1:]}, expected {expect_start}",
+          file=sys.stderr)
+    return "other"
+
+
+def _train_signal(rdir: Path, data: Path, sig: int, rng: random.Random, window: tuple[float, float]) -> str:
+    import json
+
+    proc = subprocess.Popen([sys.executable, "-c", TRAIN_CHILD, str(rdir), json.dumps(_train_config(data))],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
+    time.sleep(rng.uniform(*window))
+    proc.send_signal(sig)
+    proc.wait()
+    deadline = time.monotonic() + 60
+    while _trainings_of(rdir) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    return _train_rerun(rdir, data, _intact_step(rdir))
+
+
+def _train_damage(rdir: Path, data: Path, how: str, rng: random.Random, base: Path) -> str:
+    import json
+
+    from sata.utils.checkpoints import MANIFEST, resume_point
+
+    shutil.copytree(base, rdir, symlinks=True)  # a run stopped at step 18 (checkpoints 6, 12, 18)
+    newest, _ = resume_point(rdir / "train" / "checkpoints")
+    files = sorted(json.loads((newest / MANIFEST).read_text())["files"])
+    path = newest / rng.choice(files)
+    data_bytes = bytearray(path.read_bytes())
+    if how == "ckpt-truncate":
+        path.write_bytes(bytes(data_bytes[: len(data_bytes) // 2]))
+    else:
+        for _ in range(16):
+            i = rng.randrange(len(data_bytes) // 4, max(len(data_bytes) // 4 + 1, 3 * len(data_bytes) // 4))
+            data_bytes[i] ^= 0xFF
+        path.write_bytes(bytes(data_bytes))
+    return _train_rerun(rdir, data, int(newest.name) - TRAIN_EVERY)
+
+
+FAULTS = ("sigint", "sigkill", "enospc", "truncate", "flip", "train-sigint", "train-sigkill", "ckpt-truncate",
+          "ckpt-flip")  # fmt: skip
+TRAIN_FAULTS = FAULTS[5:]
 
 
 def main() -> int:
@@ -161,6 +273,34 @@ def main() -> int:
             subprocess.run([sys.executable, "-c", CHILD.format(tests=TESTS, episodes=EPISODES, repo=REPO,
                             root=str(work / "timing"), steps=STEPS)], check=True, capture_output=True)  # fmt: skip
             run_s = time.perf_counter() - t0
+        window, base, data = (0.0, 0.0), None, work / "tiny_data"
+        if set(TRAIN_FAULTS) & set(args.faults):
+            import json
+
+            from sata.experiments.steps import train_run
+
+            _tiny_dataset(data)
+        if {"train-sigint", "train-sigkill"} & set(args.faults):  # the window: first checkpoint to the end
+            rdir = work / "train-timing"
+            t0 = time.perf_counter()
+            proc = subprocess.Popen([sys.executable, "-c", TRAIN_CHILD, str(rdir), json.dumps(_train_config(data))],
+                                    stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
+            first = None
+            while proc.poll() is None:
+                if first is None and _intact_step(rdir) > 0:
+                    first = time.perf_counter() - t0
+                time.sleep(0.1)
+            window = (first or 0.0, time.perf_counter() - t0)
+        if {"ckpt-truncate", "ckpt-flip"} & set(args.faults):
+            base = work / "train-base"
+            base.mkdir(parents=True)
+            train_run(base, {**_train_config(data), "keep_checkpoints": True})  # to 30, then cut back to 18
+            ckpts = base / "train" / "checkpoints"
+            from sata.utils.checkpoints import point_last_at
+
+            for step in (24, 30):
+                shutil.rmtree(ckpts / f"{step:06d}")
+            point_last_at(ckpts / "000018")
         counts = {}
         for fault in args.faults:
             tally = {"survived": 0, "clear error": 0, "other": 0}
@@ -169,6 +309,11 @@ def main() -> int:
                 if fault in ("sigint", "sigkill"):
                     sig = signal.SIGINT if fault == "sigint" else signal.SIGKILL
                     outcome = _signal(root, sig, rng, run_s)
+                elif fault in ("train-sigint", "train-sigkill"):
+                    sig = signal.SIGINT if fault == "train-sigint" else signal.SIGKILL
+                    outcome = _train_signal(root, data, sig, rng, window)
+                elif fault in ("ckpt-truncate", "ckpt-flip"):
+                    outcome = _train_damage(root, data, fault, rng, base)
                 elif fault == "enospc":
                     outcome = _enospc(root, rng)
                 else:
@@ -184,7 +329,8 @@ def main() -> int:
     if args.json:
         from sata.utils.io import atomic_write_json
 
-        atomic_write_json(args.json, {"n": args.n, "seed": args.seed, "child_run_s": run_s, "counts": counts})
+        atomic_write_json(args.json, {"n": args.n, "seed": args.seed, "child_run_s": run_s,
+                                      "train_signal_window_s": list(window), "counts": counts})  # fmt: skip
     return 0
 
 

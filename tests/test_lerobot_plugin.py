@@ -60,6 +60,13 @@ def test_lerobot_train_then_reload_and_select_action(tmp_path):
     assert "step:3" in result.stdout + result.stderr
 
     model_dir = out / "checkpoints" / "000003" / "pretrained_model"
+    # The plugin made the checkpoint atomic and self-checking (sata.utils.checkpoints) inside plain lerobot-train.
+    from sata.utils.checkpoints import MANIFEST, verify_checkpoint
+
+    assert sorted(p.name for p in (out / "checkpoints").iterdir()) == ["000003", "last"]
+    manifest = json.loads((model_dir.parent / MANIFEST).read_text())["files"]
+    assert {"pretrained_model/model.safetensors", "training_state/optimizer_state.safetensors"} <= set(manifest)
+    assert verify_checkpoint(model_dir.parent) == []
     config = json.loads((model_dir / "config.json").read_text())
     assert config["type"] == "sata" and config["method"] == "sata"
 

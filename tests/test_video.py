@@ -133,3 +133,32 @@ def test_cli_render(tmp_path, monkeypatch, capsys):
         f"error: --out {folder}: {folder} is a folder; expected the path of the mp4 file to write"
     )
     assert sorted(p.name for p in tmp_path.iterdir()) == ["r.mp4", "videos"] and not any(folder.iterdir())
+
+
+def test_videos_render_the_cameras_again_at_256_and_the_policy_keeps_its_64():
+    """A real task's video frame: its cameras rendered anew at 256 x 256 (the same view as the policy's 64 x 64:
+    averaged down 4 x 4 it agrees with the 64 x 64 render), the observation itself untouched."""
+    import sata  # noqa: F401  (MUJOCO_GL before mujoco)
+    from sata.envs import make
+    from sata.viz.video import VIDEO_CAMERA_PX, video_frame
+
+    env = make("card_slide")
+    obs, _ = env.reset(seed=3)
+    before = {k: v.copy() for k, v in obs.items()}
+    hires = env.unwrapped.render_cameras(VIDEO_CAMERA_PX)
+    frame = video_frame(env, obs)
+    env.close()
+    cams = [k for k in obs if k.startswith("observation.images.") and "tactile" not in k]
+    assert sorted(hires) == sorted(cams)
+    for key in cams:
+        big, small = hires[key].astype(np.float32), obs[key].astype(np.float32)
+        assert big.shape == (256, 256, 3) and small.shape == (64, 64, 3)
+        down = big.reshape(64, 4, 64, 4, 3).mean(axis=(1, 3))  # (64, 64, 3): each 4 x 4 block averaged
+        assert np.abs(down - small).mean() < 6, key  # the same scene (measured 2.9 head, 0.6 wrist)
+        assert np.abs(down - np.roll(small, 8, axis=1)).mean() > np.abs(down - small).mean()  # and not any scene
+    assert all(np.array_equal(obs[k], before[k]) for k in obs)
+    assert frame.shape[0] == 256 and frame.shape[1] >= 256 * len(cams)
+    x = 0
+    for key in cams:  # the frame's camera tiles are the 256 renders themselves (labels drawn on the top band)
+        np.testing.assert_array_equal(frame[16:256, x : x + 256], hires[key][16:])
+        x += 256

@@ -10,11 +10,18 @@ naming convention.
 It also installs SaTA's training data path (``sata.data.cache``): the dataset ``lerobot-train`` makes decodes
 its images once into shared memory instead of once per sample, and reads action chunks without decoding
 images; the samples are LeRobot's own, bit for bit. ``SATA_FRAME_CACHE=0`` in the environment switches it off.
+Inside ``lerobot-train`` it makes the checkpoints atomic and self-checking (``sata.utils.checkpoints``).
 """
+
+import sys as _sys
 
 from sata.data import cache as _cache
 from sata.policies.sata import SataConfig, SataPolicy, make_sata_pre_post_processors
 
 _cache.install_lerobot_hook()
+if "lerobot.scripts.lerobot_train" in _sys.modules:  # only where LeRobot's training loop runs
+    from sata.utils.checkpoints import install_lerobot_hooks as _install_checkpoint_hooks
+
+    _install_checkpoint_hooks()
 
 __all__ = ["SataConfig", "SataPolicy", "make_sata_pre_post_processors"]

@@ -349,6 +349,11 @@ class SataEnv(gym.Env):
     def render(self):
         return self.robot.render(self.config.cameras[0])
 
+    def render_cameras(self, size_px: int) -> dict[str, np.ndarray]:
+        """Every observed camera rendered now at ``size_px`` x ``size_px`` ({"observation.images.<cam>": (S, S, 3)
+        uint8}), for videos a person watches: the policy's observation keeps ``camera_hw``."""
+        return {f"observation.images.{cam}": self.robot.render(cam, (size_px, size_px)) for cam in self.config.cameras}
+
     def close(self):
         self.robot.close()
 

@@ -189,18 +189,18 @@ def _episodes(args: tuple) -> list[dict]:
                 action = post(policy.select_action(pre(to_policy_batch(obs, env.task_description))))
             action = action.reshape(-1).cpu().numpy().astype(np.float32)
             if frames is not None:
-                from sata.viz.video import VIDEO_CAMERA_SCALE, compose_frame
+                from sata.viz.video import video_frame
 
-                frames.append(compose_frame(obs, labels=True, camera_scale=VIDEO_CAMERA_SCALE))
+                frames.append(video_frame(env, obs))
             obs, _, terminated, truncated, info = env.step(action)
             done = terminated or truncated
         record = {"seed": seed, "wall_s": time.perf_counter() - t0}
         record.update({k: info[k] for k in ("is_success", "first_contact_success", "completion_time_s", "end_event",
                                             "first_contact_time_s", "time_s", "progress")})  # fmt: skip
         if frames is not None:
-            from sata.viz.video import VIDEO_CAMERA_SCALE, compose_frame, write_video
+            from sata.viz.video import video_frame, write_video
 
-            frames.append(compose_frame(obs, labels=True, camera_scale=VIDEO_CAMERA_SCALE))
+            frames.append(video_frame(env, obs))
             out = Path(video_dir) / f"{task}_seed{seed}.mp4"
             write_video(frames, out, env.fps)
             record["video"] = str(out)

@@ -256,16 +256,30 @@ def train_command(config: dict, out_dir: Path) -> list[str]:
 
 
 def last_checkpoint(train_dir: Path) -> tuple[Path, int] | None:
-    """(pretrained_model dir, step) of ``train/checkpoints/last``, if it is complete."""
-    last = train_dir / "checkpoints" / "last"
-    try:
-        step = json.loads((last / "training_state" / "training_step.json").read_text())["step"]
-    except (OSError, ValueError, KeyError):
+    """(pretrained_model dir, step) of the run's newest intact checkpoint (``sata.utils.checkpoints``:
+    complete, and unchanged since it was written), or None."""
+    from sata.utils.checkpoints import checkpoint_step, resume_point
+
+    point, _ = resume_point(train_dir / "checkpoints")
+    if point is None:
         return None
-    model = last / "pretrained_model"
-    if not (model / "config.json").is_file() or not (model / "train_config.json").is_file():
-        return None
-    return model, int(step)
+    return point / "pretrained_model", checkpoint_step(point)
+
+
+def _prepare_resume(train_dir: Path, log: Callable[[str], None]) -> None:
+    """Sets aside the checkpoints newer than the newest intact one (``<step>.damaged``), removes half-written
+    ones (``<step>.partial``), and points ``last`` at the intact one, so the run resumes from it."""
+    from sata.utils.checkpoints import PARTIAL_SUFFIX, point_last_at, resume_point, set_aside
+
+    ckpts = train_dir / "checkpoints"
+    for p in ckpts.glob(f"*{PARTIAL_SUFFIX}"):
+        shutil.rmtree(p, ignore_errors=True)
+    point, damaged = resume_point(ckpts)
+    for p, problems in damaged.items():
+        if p.exists() and p.name.isdigit():
+            log(f"checkpoint {p} is damaged ({'; '.join(problems)}); set aside as {set_aside(p).name}")
+    if point is not None and (ckpts / "last").resolve() != point.resolve():
+        point_last_at(point)
 
 
 _TRACKER = re.compile(r"\bstep:(\S+) smpl:\S+ ep:\S+ epch:([\d.]+) (.*)$")
@@ -326,12 +340,16 @@ def train_run(rdir: Path, config: dict, on_step: Callable[[int], None] | None = 
 
     train_dir, log_path = rdir / "train", rdir / "train.log"
     steps = config["steps"]
+    notes = []
+    if train_dir.exists():
+        _prepare_resume(train_dir, notes.append)
     have = last_checkpoint(train_dir) if train_dir.exists() else None
     if have and have[1] >= steps:
         return {"step": have[1], "wall_s": 0.0, "resumed": False, "trained_steps": 0}
     if have:
+        # --output_dir: the run's folder as it is now (train_config.json records where it was first written).
         cmd = [*train_launcher(config.get("train_processes", 1)), "--resume=true",
-               f"--config_path={have[0] / 'train_config.json'}"]
+               f"--config_path={have[0] / 'train_config.json'}", f"--output_dir={train_dir.resolve()}"]
         start = have[1]
     else:
         if train_dir.exists():  # interrupted before its first checkpoint: start again
@@ -348,6 +366,8 @@ def train_run(rdir: Path, config: dict, on_step: Callable[[int], None] | None = 
     env["PYTHONPATH"] = src + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
     t0 = time.perf_counter()
     with open(log_path, "a", buffering=1) as log:  # line-buffered: a killed run keeps its log
+        for note in notes:
+            log.write(f"[sata benchmark] {note}\n")
         log.write(f"[sata benchmark] session start_step={start} log_freq={log_freq}\n")
         log.write(f"[sata benchmark] command: {' '.join(cmd)}\n")
         log.flush()

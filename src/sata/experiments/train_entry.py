@@ -38,18 +38,24 @@ def install() -> None:
         dataset_reader.DatasetReader._query_hf_dataset = fast_query_hf_dataset
 
 
-def check_policy_choices(argv: list[str]) -> str | None:
-    """The error for a ``--policy.<field>=<name>`` of ``--policy.type=sata`` that names no known choice, else None.
-
-    draccus turns the ValueError that SataConfig raises for it into "Couldn't instantiate class SataConfig using
-    the given arguments", which names neither the field nor the known names; this says what ours says."""
+def _flag_pairs(argv: list[str]) -> list[tuple[str, str]]:
+    """(flag, value) of ``--key=value`` and ``--key value`` arguments."""
     pairs, i = [], 0
-    while i < len(argv):  # --key=value and --key value
+    while i < len(argv):
         key, sep, value = argv[i].partition("=")
         if not sep and i + 1 < len(argv) and not argv[i + 1].startswith("--"):
             value, i = argv[i + 1], i + 1
         pairs.append((key, value))
         i += 1
+    return pairs
+
+
+def check_policy_choices(argv: list[str]) -> str | None:
+    """The error for a ``--policy.<field>=<name>`` of ``--policy.type=sata`` that names no known choice, else None.
+
+    draccus turns the ValueError that SataConfig raises for it into "Couldn't instantiate class SataConfig using
+    the given arguments", which names neither the field nor the known names; this says what ours says."""
+    pairs = _flag_pairs(argv)
     if ("--policy.type", "sata") not in pairs:
         return None
     from sata.policies.sata.configuration_sata import SataConfigError, _choose, choices
@@ -65,14 +71,42 @@ def check_policy_choices(argv: list[str]) -> str | None:
     return None
 
 
+def check_resume_checkpoint(argv: list[str]) -> str | None:
+    """With ``--resume=true``, the error for a ``--config_path`` whose checkpoint is damaged or incomplete (it
+    names the files, and the run's intact checkpoints to resume from instead); else None."""
+    from pathlib import Path
+
+    from sata.utils.checkpoints import list_checkpoints, verify_checkpoint
+
+    args = dict(_flag_pairs(argv))
+    if args.get("--resume", "false").lower() != "true" or not args.get("--config_path"):
+        return None
+    config_path = Path(args["--config_path"])  # <step>/pretrained_model/train_config.json, or that folder
+    checkpoint = (config_path if config_path.is_dir() else config_path.parent).parent
+    if not (checkpoint / "training_state").is_dir() and not (checkpoint / "pretrained_model").is_dir():
+        return None  # not a checkpoint's config: LeRobot says what it expects
+    problems = verify_checkpoint(checkpoint)
+    if not problems:
+        return None
+    intact = [p for p in list_checkpoints(checkpoint.parent) if p.resolve() != checkpoint.resolve()
+              and not verify_checkpoint(p)]  # fmt: skip
+    instead = (f"; intact checkpoints of this run: {', '.join(p.name for p in intact)} (resume with "
+               f"--config_path={intact[0] / 'pretrained_model' / 'train_config.json'})") if intact else (
+               "; this run has no intact checkpoint: train again without --resume")  # fmt: skip
+    return f"cannot resume from {checkpoint}: {'; '.join(problems)}{instead}"
+
+
 def main() -> None:
     import sys
 
-    error = check_policy_choices(sys.argv[1:])
+    error = check_policy_choices(sys.argv[1:]) or check_resume_checkpoint(sys.argv[1:])
     if error:
         print(f"error: {error}", file=sys.stderr)
         raise SystemExit(2)
     install()
+    from sata.utils.checkpoints import install_lerobot_hooks
+
+    install_lerobot_hooks()
     from lerobot.scripts.lerobot_train import main as lerobot_train_main
 
     lerobot_train_main()

@@ -203,7 +203,7 @@ class SimRobot:
         self._vadr = np.array([self.model.jnt_dofadr[self.model.joint(n).id] for n in self.joint_names])
         self._act = np.array([self.model.actuator(n).id for n in self.joint_names])
         self.tactile = TactileReader(self.model, self.sensor_links, self.config.tactile)
-        self._renderer = None
+        self._renderers: dict[tuple[int, int], mujoco.Renderer] = {}  # (H, W) -> renderer
 
     @property
     def q(self) -> np.ndarray:
@@ -252,24 +252,26 @@ class SimRobot:
             obs[f"observation.tactile_depth.{finger}"] = tactile[s, 0]
         return obs
 
-    def render(self, camera: str) -> np.ndarray:
-        """(H, W, 3) uint8 image of ``camera``.
+    def render(self, camera: str, size_hw: tuple[int, int] | None = None) -> np.ndarray:
+        """(H, W, 3) uint8 image of ``camera``: at the policy's ``camera_hw``, or at ``size_hw`` (a separate
+        renderer, for videos a person watches; the policy's images are unaffected).
 
         The URDF's visual shapes (geom group 1) duplicate its collision shapes, which carry the same colours,
         so only the collision shapes are drawn: 0.8 instead of 1.4 ms per 64 x 64 frame on one CPU core. Skybox,
         reflections and shadows are off."""
-        if self._renderer is None:
-            H, W = self.config.camera_hw
-            self._renderer = mujoco.Renderer(self.model, H, W)
+        size_hw = tuple(self.config.camera_hw) if size_hw is None else tuple(size_hw)
+        renderer = self._renderers.get(size_hw)
+        if renderer is None:
+            renderer = self._renderers[size_hw] = mujoco.Renderer(self.model, *size_hw)
             for flag in (mujoco.mjtRndFlag.mjRND_SKYBOX, mujoco.mjtRndFlag.mjRND_REFLECTION,
                          mujoco.mjtRndFlag.mjRND_SHADOW):  # fmt: skip
-                self._renderer.scene.flags[flag] = 0
+                renderer.scene.flags[flag] = 0
             self._scene_option = mujoco.MjvOption()
             self._scene_option.geomgroup[1] = 0
-        self._renderer.update_scene(self.data, camera, scene_option=self._scene_option)
-        return self._renderer.render()
+        renderer.update_scene(self.data, camera, scene_option=self._scene_option)
+        return renderer.render()
 
     def close(self) -> None:
-        if self._renderer is not None:
-            self._renderer.close()
-            self._renderer = None
+        for renderer in self._renderers.values():
+            renderer.close()
+        self._renderers.clear()

@@ -23,6 +23,20 @@ SHEAR_ZERO = 128.0
 
 VIDEO_CAMERA_SCALE = 4
 """Videos show 64 x 64 cameras at 256 x 256, so that the tactile tiles beside them get 3x enlarged."""
+VIDEO_CAMERA_PX = 256
+"""Where the env can render its cameras again (``render_cameras``), videos show them rendered at 256 x 256
+rather than the policy's 64 x 64 enlarged: a person can read the scene; the policy's inputs are unchanged."""
+
+
+def video_frame(env, obs: dict, labels: bool = True) -> np.ndarray:
+    """``compose_frame`` of ``obs`` for a video: the cameras re-rendered at ``VIDEO_CAMERA_PX`` from the env's
+    current state when it can (``obs`` must be the observation of that state), else enlarged
+    ``VIDEO_CAMERA_SCALE`` times; the tactile images are ``obs``'s own."""
+    render = getattr(getattr(env, "unwrapped", env), "render_cameras", None)
+    if render is None:
+        return compose_frame(obs, labels=labels, camera_scale=VIDEO_CAMERA_SCALE)
+    hires = render(VIDEO_CAMERA_PX)
+    return compose_frame({k: hires.get(k, v) for k, v in obs.items()}, labels=labels)
 
 
 def _resize_nearest(img: np.ndarray, height: int, width: int) -> np.ndarray:
@@ -237,10 +251,10 @@ def render_episode(task: str, seed: int, out_path: str | Path, *, env_factory=No
         with VideoWriter(out_path, u.fps) as writer:
 
             def add(obs, _):
-                writer.add(compose_frame(obs, labels=labels, camera_scale=VIDEO_CAMERA_SCALE))
+                writer.add(video_frame(env, obs, labels))
 
             info, steps, last = rollout(env, expert, seed, add)
-            writer.add(compose_frame(last, labels=labels, camera_scale=VIDEO_CAMERA_SCALE))
+            writer.add(video_frame(env, last, labels))
     finally:
         env.close()
     return {**info, "task": task, "seed": seed, "blind": blind, "steps": steps, "frames": writer.frames,
