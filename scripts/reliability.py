@@ -211,8 +211,8 @@ def _train_rerun(rdir: Path, data: Path, expect_start: int) -> str:
         print(f"[{rdir.name}] other: {type(e).__name__}: {str(e)[:300]}", file=sys.stderr)
         return "other"
     starts = [int(m) for m in re.findall(r"session start_step=(\d+)", (rdir / "train.log").read_text())]
-    if step == TRAIN_STEPS and starts and starts[-1] == expect_start:
-        return "survived"
+    if step == TRAIN_STEPS and (expect_start >= TRAIN_STEPS or (starts and starts[-1] == expect_start)):
+        return "survived"  # (a signal after the run's end leaves nothing to resume: the rerun just finds it)
     print(f"[{rdir.name}] other: ended at step {step}, resumed from {starts[-1:]}, expected {expect_start}",
           file=sys.stderr)
     return "other"

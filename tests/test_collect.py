@@ -384,6 +384,7 @@ def _damage(path, how: str) -> None:
     [
         ("data/chunk-000/file-000.parquet", "truncate", False),  # an earlier commit's data
         ("data/chunk-000/file-001.parquet", "flip", False),  # the last commit's bytes
+        ("data/chunk-000/file-000.parquet", "flip", False),  # an earlier commit's bytes, same size
         ("meta/episodes/chunk-000/file-001.parquet", "truncate", False),  # the episode index
         ("data/chunk-000/file-000.parquet", "truncate", True),  # a commit of an older version (no sizes, hashes)
     ],

@@ -47,3 +47,17 @@ def test_ladder_table_cells():
     md = ladder.format_ladder(rows, "card_slide")
     # Pooled 14 of 20: 70 %, Wilson [48.1, 85.5]; progress mean 80 %. 0 of 10: [0, 27.8].
     assert "| sata | 70 [48, 85] / 80 |" in md and "| sata | 0 [0, 28] / 10 |" in md
+
+
+def test_folder_tables_pool_training_seeds(tmp_path):
+    """``<run>@seed<k>`` folders pooled into ``<run>``: 5/20 and 3/20 are 8/40 = 20 %, Wilson 95 % [10.5, 34.8] %
+    (by hand: centre (0.2 + 1.96^2/80) / (1 + 1.96^2/40), half-width 1.96 sqrt(0.2*0.8/40 + 1.96^2/6400) / the
+    same), each seed's SR shown; without pooling they stay two rows."""
+    for label, k, prog in (("vo", 5, 0.4), ("vo@seed1", 3, 0.6)):
+        (tmp_path / label).mkdir()
+        result = {"success_rate": k / 20, "episodes": 20, "progress": prog}
+        (tmp_path / label / "ensemble_step3000.json").write_text(json.dumps(result))
+    md = ladder.format_ladder(ladder.rows_from_folder(tmp_path, pool_seeds=True), "card_slide")
+    assert "| vo | 20 [10, 35] / 50 (seeds 25, 15) |" in md, md
+    md = ladder.format_ladder(ladder.rows_from_folder(tmp_path), "card_slide")
+    assert "| vo | 25 [11, 47] / 40 |" in md and "| vo@seed1 | 15 [5, 36] / 60 |" in md, md

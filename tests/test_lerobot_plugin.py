@@ -89,6 +89,17 @@ def test_lerobot_train_then_reload_and_select_action(tmp_path):
     action = post(policy.select_action(pre(obs)))
     assert action.shape == (1, len(ROBOT_JOINTS)) and torch.isfinite(action).all()
 
+    # A damaged checkpoint: plain `lerobot-train --resume=true` refuses it in one line naming the file.
+    weights = model_dir / "model.safetensors"
+    data = bytearray(weights.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    weights.write_bytes(bytes(data))
+    resume = [str(lerobot_train), "--resume=true", f"--config_path={model_dir / 'train_config.json'}", "--steps=4"]
+    result = subprocess.run(resume, capture_output=True, text=True, env=env, timeout=600, check=False)
+    assert result.returncode == 2, result.stdout[-2000:] + result.stderr[-2000:]
+    assert f"error: cannot resume from {model_dir.parent}: {weights}: its bytes changed" in result.stderr
+    assert "this run has no intact checkpoint" in result.stderr and "Traceback" not in result.stderr
+
 
 def test_torchcodec_fallback_is_one_line_per_process(caplog):
     """Without a system FFmpeg, LeRobot logs torchcodec's whole loading traceback on every dataset open before

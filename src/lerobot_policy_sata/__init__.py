@@ -10,7 +10,8 @@ naming convention.
 It also installs SaTA's training data path (``sata.data.cache``): the dataset ``lerobot-train`` makes decodes
 its images once into shared memory instead of once per sample, and reads action chunks without decoding
 images; the samples are LeRobot's own, bit for bit. ``SATA_FRAME_CACHE=0`` in the environment switches it off.
-Inside ``lerobot-train`` it makes the checkpoints atomic and self-checking (``sata.utils.checkpoints``).
+Inside ``lerobot-train`` it makes the checkpoints atomic and self-checking (``sata.utils.checkpoints``), and
+refuses ``--resume=true`` from a damaged checkpoint in one line.
 """
 
 import sys as _sys
@@ -20,8 +21,12 @@ from sata.policies.sata import SataConfig, SataPolicy, make_sata_pre_post_proces
 
 _cache.install_lerobot_hook()
 if "lerobot.scripts.lerobot_train" in _sys.modules:  # only where LeRobot's training loop runs
+    from sata.experiments.train_entry import check_resume_checkpoint as _check_resume
     from sata.utils.checkpoints import install_lerobot_hooks as _install_checkpoint_hooks
 
     _install_checkpoint_hooks()
+    if _error := _check_resume(_sys.argv[1:]):  # --resume=true from a damaged checkpoint: one line, not a traceback
+        print(f"error: {_error}", file=_sys.stderr)
+        raise SystemExit(2)
 
 __all__ = ["SataConfig", "SataPolicy", "make_sata_pre_post_processors"]

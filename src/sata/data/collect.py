@@ -204,14 +204,24 @@ def _write_commit(root: Path, state: dict) -> None:
             _fsync(snap / Path(rel).name)
             saved.append(rel)
     files = _tracked_files(root)
-    previous = set(state["commit"]["files"])
-    added = {}
+    # Every file's SHA-256, so that resume can check the bytes of every commit, not only the last: a file the
+    # previous commit hashed and that has kept its size and mtime since keeps its hash (hashing the whole
+    # dataset at every commit would cost O(episodes^2)); anything new or touched is fsynced and hashed.
+    before = state["commit"]
+    old_hashes, old_sizes, old_mtimes = (before.get(k, {}) for k in ("sha256", "sizes", "mtimes_ns"))
+    stats = {rel: (root / rel).stat() for rel in files}
+    hashes = {}
     for rel in files:
-        if rel not in previous:
+        st = stats[rel]
+        if rel in old_hashes and old_sizes.get(rel) == st.st_size and old_mtimes.get(rel) == st.st_mtime_ns:
+            hashes[rel] = old_hashes[rel]
+        else:
             _fsync(root / rel)
-            added[rel] = _sha256(root / rel)
-    sizes = {rel: (root / rel).stat().st_size for rel in files}
-    state["commit"] = {"id": cid, "files": files, "snapshot": saved, "sizes": sizes, "sha256": added}
+            hashes[rel] = _sha256(root / rel)
+    sizes = {rel: st.st_size for rel, st in stats.items()}
+    mtimes = {rel: st.st_mtime_ns for rel, st in stats.items()}
+    state["commit"] = {"id": cid, "files": files, "snapshot": saved, "sizes": sizes, "sha256": hashes,
+                       "mtimes_ns": mtimes}  # fmt: skip
     state["updated_at"] = _now()
     atomic_write_json(root / SATA_META, state)
     for old in (root / COMMIT_DIR).iterdir():
@@ -267,7 +277,8 @@ def _parquet_rows(path: Path) -> int:
 
 def verify_collection(root: Path, state: dict) -> None:
     """Checks that the files the last commit lists are the ones it wrote, before anything is recorded over
-    them: sizes (every file), bytes (the files this commit added, by SHA-256), every parquet's footer, and the
+    them: sizes and bytes (SHA-256) of every file (commits of versions before 2026-12-18 hashed only the files
+    they added: those are checked by size alone), every parquet's footer, and the
     episode index (meta/episodes and info.json against the commit's episodes). Raises CollectionDamagedError
     naming the first damaged file."""
     commit = state["commit"]

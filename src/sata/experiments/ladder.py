@@ -134,7 +134,11 @@ def format_ladder(rows: list[dict], task: str) -> str:
         k = sum(round(r["success_rate"] * r["episodes"]) for r in rs)
         lo, hi = wilson_interval(k, n)
         prog = sum(r.get("progress", math.nan) for r in rs) / len(rs)
-        return f"{100 * k / n:.0f} [{100 * lo:.0f}, {100 * hi:.0f}] / {100 * prog:.0f}"
+        text = f"{100 * k / n:.0f} [{100 * lo:.0f}, {100 * hi:.0f}] / {100 * prog:.0f}"
+        if len({r.get("seed", 0) for r in rs}) > 1:  # pooled seeds: each seed's SR, in seed order
+            text += " (seeds " + ", ".join(f"{100 * r['success_rate']:.0f}" for r in
+                                           sorted(rs, key=lambda r: r.get("seed", 0))) + ")"  # fmt: skip
+        return text
 
     methods = list(dict.fromkeys(r["method"] for r in rows))
     lines = [f"### {task}: rung 1 (last checkpoint; SR % [95% CI] / progress %)", ""]
@@ -153,10 +157,12 @@ def format_ladder(rows: list[dict], task: str) -> str:
     return "\n".join(lines) + "\n"
 
 
-def rows_from_folder(folder: str | Path) -> list[dict]:
+def rows_from_folder(folder: str | Path, pool_seeds: bool = False) -> list[dict]:
     """Ladder rows from a folder of ``sata eval`` results named ``<run label>/<setting>_step<N>.json`` (the
     layout of ``docs/results/ladder_<task>/``): one row per file, rung 1 for the last step of a label, rung 2 for
-    the ``rung2_setting`` files at every step (``rung2.json`` in the folder names it; default ``ensemble``)."""
+    the ``rung2_setting`` files at every step (``rung2.json`` in the folder names it; default ``ensemble``).
+    A label ``<run>@seed<k>`` is training seed k of ``<run>`` (no suffix: seed 0); with ``pool_seeds`` its rows
+    are ``<run>``'s, so ``format_ladder`` pools the seeds of a run (rung 1 then takes each seed's last step)."""
     import re
 
     folder = Path(folder)
@@ -172,7 +178,10 @@ def rows_from_folder(folder: str | Path) -> list[dict]:
         last[label] = max(last.get(label, 0), step)
     rows = []
     for label, setting, step, result in found:
-        base = {"key": label, "method": label, "setting": setting, "step": step, **_summary(result)}
+        run, seed = label, 0
+        if pool_seeds and (m := re.fullmatch(r"(.+)@seed(\d+)", label)):
+            run, seed = m[1], int(m[2])
+        base = {"key": label, "method": run, "seed": seed, "setting": setting, "step": step, **_summary(result)}
         if step == last[label]:
             rows.append({**base, "rung": 1})
         if setting == rung2:
@@ -180,7 +189,9 @@ def rows_from_folder(folder: str | Path) -> list[dict]:
     return rows
 
 
-if __name__ == "__main__":  # python -m sata.experiments.ladder FOLDER TASK: the table of a results folder
+if __name__ == "__main__":  # python -m sata.experiments.ladder FOLDER [TASK] [--pool-seeds]: a folder's tables
     import sys
 
-    print(format_ladder(rows_from_folder(sys.argv[1]), sys.argv[2] if len(sys.argv) > 2 else "card_slide"))
+    argv = [a for a in sys.argv[1:] if a != "--pool-seeds"]
+    rows = rows_from_folder(argv[0], pool_seeds="--pool-seeds" in sys.argv)
+    print(format_ladder(rows, argv[1] if len(argv) > 1 else "card_slide"))
