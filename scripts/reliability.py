@@ -137,21 +137,25 @@ def _enospc(root: Path, rng: random.Random) -> str:
     return _rerun(root)
 
 
+def _corrupt(path: Path, truncate: bool, rng: random.Random) -> None:
+    """Cuts ``path`` to half its size, or flips 16 of its bytes in its middle half (same size)."""
+    data = bytearray(path.read_bytes())
+    if truncate:
+        path.write_bytes(bytes(data[: len(data) // 2]))
+        return
+    for _ in range(16):
+        i = rng.randrange(len(data) // 4, max(len(data) // 4 + 1, 3 * len(data) // 4))
+        data[i] ^= 0xFF
+    path.write_bytes(bytes(data))
+
+
 def _damage(root: Path, how: str, rng: random.Random) -> str:
     from sata.data.collect import SATA_META, load_collection_metadata
 
     _collect(root, EPISODES - 1)
     commit = load_collection_metadata(root)["commit"]
     targets = [*commit["files"], *commit["snapshot"], SATA_META]
-    path = root / rng.choice(targets)
-    data = bytearray(path.read_bytes())
-    if how == "truncate":
-        path.write_bytes(bytes(data[: len(data) // 2]))
-    else:
-        for _ in range(16):
-            i = rng.randrange(len(data) // 4, max(len(data) // 4 + 1, 3 * len(data) // 4))
-            data[i] ^= 0xFF
-        path.write_bytes(bytes(data))
+    _corrupt(root / rng.choice(targets), how == "truncate", rng)
     return _rerun(root)
 
 
@@ -240,15 +244,7 @@ def _train_damage(rdir: Path, data: Path, how: str, rng: random.Random, base: Pa
     shutil.copytree(base, rdir, symlinks=True)  # a run stopped at step 18 (checkpoints 6, 12, 18)
     newest, _ = resume_point(rdir / "train" / "checkpoints")
     files = sorted(json.loads((newest / MANIFEST).read_text())["files"])
-    path = newest / rng.choice(files)
-    data_bytes = bytearray(path.read_bytes())
-    if how == "ckpt-truncate":
-        path.write_bytes(bytes(data_bytes[: len(data_bytes) // 2]))
-    else:
-        for _ in range(16):
-            i = rng.randrange(len(data_bytes) // 4, max(len(data_bytes) // 4 + 1, 3 * len(data_bytes) // 4))
-            data_bytes[i] ^= 0xFF
-        path.write_bytes(bytes(data_bytes))
+    _corrupt(newest / rng.choice(files), how == "ckpt-truncate", rng)
     return _train_rerun(rdir, data, int(newest.name) - TRAIN_EVERY)
 
 

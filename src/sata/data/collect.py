@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 
 from sata.data.seeds import collection_seeds
-from sata.utils.io import atomic_write_json
+from sata.utils.io import atomic_write_json, sha256_file
 
 SATA_META = "meta/sata.json"
 """The collection's metadata and commit record, relative to the dataset root."""
@@ -180,16 +180,6 @@ def _fsync(path: Path) -> None:
         os.close(fd)
 
 
-def _sha256(path: Path) -> str:
-    import hashlib
-
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
 def _write_commit(root: Path, state: dict) -> None:
     """Snapshots the rewritten files, then publishes ``state`` with the new commit atomically."""
     cid = state["commit"]["id"] + 1
@@ -217,7 +207,7 @@ def _write_commit(root: Path, state: dict) -> None:
             hashes[rel] = old_hashes[rel]
         else:
             _fsync(root / rel)
-            hashes[rel] = _sha256(root / rel)
+            hashes[rel] = sha256_file(root / rel)
     sizes = {rel: st.st_size for rel, st in stats.items()}
     mtimes = {rel: st.st_mtime_ns for rel, st in stats.items()}
     state["commit"] = {"id": cid, "files": files, "snapshot": saved, "sizes": sizes, "sha256": hashes,
@@ -291,7 +281,7 @@ def verify_collection(root: Path, state: dict) -> None:
         size = (root / rel).stat().st_size
         if rel in sizes and size != sizes[rel]:
             raise damaged(rel, f"{size} bytes, the last commit wrote {sizes[rel]} (truncated or changed)")
-        if rel in hashes and _sha256(root / rel) != hashes[rel]:
+        if rel in hashes and sha256_file(root / rel) != hashes[rel]:
             raise damaged(rel, "its bytes differ from those the last commit wrote (corrupted)")
     rows = {"data": 0, "meta/episodes": 0}
     for rel in [*commit["files"], *commit["snapshot"]]:  # (the snapshot: tasks.parquet once an episode is in)

@@ -266,10 +266,11 @@ def last_checkpoint(train_dir: Path) -> tuple[Path, int] | None:
     return point / "pretrained_model", checkpoint_step(point)
 
 
-def _prepare_resume(train_dir: Path, log: Callable[[str], None]) -> None:
+def _prepare_resume(train_dir: Path, log: Callable[[str], None]) -> tuple[Path, int] | None:
     """Sets aside the checkpoints newer than the newest intact one (``<step>.damaged``), removes half-written
-    ones (``<step>.partial``), and points ``last`` at the intact one, so the run resumes from it."""
-    from sata.utils.checkpoints import PARTIAL_SUFFIX, point_last_at, resume_point, set_aside
+    ones (``<step>.partial``), and points ``last`` at the intact one, so the run resumes from it. Returns
+    ``last_checkpoint``'s answer for it."""
+    from sata.utils.checkpoints import PARTIAL_SUFFIX, checkpoint_step, point_last_at, resume_point, set_aside
 
     ckpts = train_dir / "checkpoints"
     for p in ckpts.glob(f"*{PARTIAL_SUFFIX}"):
@@ -278,8 +279,11 @@ def _prepare_resume(train_dir: Path, log: Callable[[str], None]) -> None:
     for p, problems in damaged.items():
         if p.exists() and p.name.isdigit():
             log(f"checkpoint {p} is damaged ({'; '.join(problems)}); set aside as {set_aside(p).name}")
-    if point is not None and (ckpts / "last").resolve() != point.resolve():
+    if point is None:
+        return None
+    if (ckpts / "last").resolve() != point.resolve():
         point_last_at(point)
+    return point / "pretrained_model", checkpoint_step(point)
 
 
 _TRACKER = re.compile(r"\bstep:(\S+) smpl:\S+ ep:\S+ epch:([\d.]+) (.*)$")
@@ -341,9 +345,7 @@ def train_run(rdir: Path, config: dict, on_step: Callable[[int], None] | None = 
     train_dir, log_path = rdir / "train", rdir / "train.log"
     steps = config["steps"]
     notes = []
-    if train_dir.exists():
-        _prepare_resume(train_dir, notes.append)
-    have = last_checkpoint(train_dir) if train_dir.exists() else None
+    have = _prepare_resume(train_dir, notes.append) if train_dir.exists() else None
     if have and have[1] >= steps:
         return {"step": have[1], "wall_s": 0.0, "resumed": False, "trained_steps": 0}
     if have:

@@ -53,8 +53,8 @@ def _flag_pairs(argv: list[str]) -> list[tuple[str, str]]:
 def check_policy_choices(argv: list[str]) -> str | None:
     """The error for a ``--policy.<field>=<name>`` of ``--policy.type=sata`` that names no known choice, else None.
 
-    draccus turns the ValueError that SataConfig raises for it into "Couldn't instantiate class SataConfig using
-    the given arguments", which names neither the field nor the known names; this says what ours says."""
+    SataConfig's own SataConfigError reaches the user through draccus too, but inside a multi-line "Could not
+    decode the value into any of the given types" after LeRobot has started; this says it in one line first."""
     pairs = _flag_pairs(argv)
     if ("--policy.type", "sata") not in pairs:
         return None

@@ -21,14 +21,13 @@ intact ones. The weights themselves are LeRobot's files, unchanged.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import shutil
 import struct
 from pathlib import Path
 
-from sata.utils.io import atomic_write_json
+from sata.utils.io import atomic_write_json, sha256_file
 
 MANIFEST = "sata_manifest.json"
 PARTIAL_SUFFIX = ".partial"
@@ -38,21 +37,13 @@ _ORIGINAL_SAVE = None
 _ORIGINAL_UPDATE_LAST = None
 
 
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
 def write_manifest(checkpoint_dir: str | Path) -> Path:
     """Writes ``sata_manifest.json`` into ``checkpoint_dir``: {relative path: {"bytes", "sha256"}} of every file."""
     root = Path(checkpoint_dir)
     files = {}
     for p in sorted(root.rglob("*")):
         if p.is_file() and p.name != MANIFEST:
-            files[p.relative_to(root).as_posix()] = {"bytes": p.stat().st_size, "sha256": _sha256(p)}
+            files[p.relative_to(root).as_posix()] = {"bytes": p.stat().st_size, "sha256": sha256_file(p)}
     return atomic_write_json(root / MANIFEST, {"format": 1, "files": files})
 
 
@@ -101,7 +92,7 @@ def verify_checkpoint(checkpoint_dir: str | Path) -> list[str]:
                 problems.append(f"{p}: missing")
             elif p.stat().st_size != want["bytes"]:
                 problems.append(f"{p}: {p.stat().st_size} bytes, {want['bytes']} when it was written")
-            elif _sha256(p) != want["sha256"]:
+            elif sha256_file(p) != want["sha256"]:
                 problems.append(f"{p}: its bytes changed since it was written (SHA-256)")
         return sorted(set(problems))
     weights = root / "pretrained_model" / "model.safetensors"
