@@ -25,6 +25,15 @@ After each fault train_run is called again to step 30. Survived: it ends at step
 that SataPolicy.from_pretrained loads, having resumed from the newest checkpoint that was intact before the
 rerun (for damage: the one before the damaged one). Other: a traceback, a restart from an older checkpoint
 than the newest intact one, or a final checkpoint that does not load.
+
+Evaluation faults (`sata eval --json`, which keeps each finished episode beside its JSON until it is written;
+a `sata benchmark` evaluation step does the same): a `sata`-preset checkpoint trained 30 steps on a tiny
+dataset shaped like card_slide's head camera, tactile pads and state whose actions equal its states (so the
+policy holds still and every episode runs its full 10 s), rolled out on 4 card_slide episodes:
+- eval-sigint, eval-sigkill: the signal at a uniformly random moment between the first episode's end and the
+  end of an uninterrupted `sata eval` run (timed first), then the same command again.
+Survived: the rerun exits 0 and its JSON holds the records of an uninterrupted run (wall-clock times aside),
+with the progress file gone. Other: anything else.
 """
 
 from __future__ import annotations
@@ -248,9 +257,66 @@ def _train_damage(rdir: Path, data: Path, how: str, rng: random.Random, base: Pa
     return _train_rerun(rdir, data, int(newest.name) - TRAIN_EVERY)
 
 
+EVAL_EPISODES = 4
+
+
+def _eval_cmd(ckpt: Path, out: Path) -> list[str]:
+    return [sys.executable, "-m", "sata.cli", "eval", "--policy", str(ckpt), "--task", "card_slide",
+            "--episodes", str(EVAL_EPISODES), "--json", str(out)]  # fmt: skip
+
+
+def _records(path: Path) -> list[dict]:
+    import json
+
+    records = json.loads(path.read_text())["episode_records"]
+    return [{k: v for k, v in r.items() if k != "wall_s"} for r in records]
+
+
+def _timed_eval(ckpt: Path, out: Path) -> tuple[float, float]:
+    """Runs `sata eval` uninterrupted; returns (s until the first episode was kept, s until the end)."""
+    from sata.eval.progress import progress_path_for
+
+    t0, first = time.perf_counter(), None
+    proc = subprocess.Popen(_eval_cmd(ckpt, out), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    progress = progress_path_for(out)
+    while proc.poll() is None:
+        if first is None and progress.exists() and len(progress.read_text().splitlines()) > 1:
+            first = time.perf_counter() - t0
+        time.sleep(0.05)
+    if proc.returncode != 0:
+        raise RuntimeError(f"the uninterrupted sata eval failed (exit {proc.returncode})")
+    end = time.perf_counter() - t0
+    return (first if first is not None else 0.0), end
+
+
+def _eval_signal(root: Path, ckpt: Path, sig: int, rng: random.Random, window: tuple[float, float],
+                 reference: list[dict]) -> str:  # fmt: skip
+    from sata.eval.progress import progress_path_for
+
+    root.mkdir(parents=True)
+    out = root / "eval.json"
+    proc = subprocess.Popen(_eval_cmd(ckpt, out), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    time.sleep(rng.uniform(*window))
+    proc.send_signal(sig)
+    proc.wait()
+    rerun = subprocess.run(_eval_cmd(ckpt, out), capture_output=True, text=True)
+    if rerun.returncode != 0:
+        print(f"[{root.name}] other: rerun exit {rerun.returncode}: {rerun.stderr[-300:]}", file=sys.stderr)
+        return "other"
+    if _records(out) != reference or progress_path_for(out).exists():
+        print(f"[{root.name}] other: records differ from the uninterrupted run's, or progress left", file=sys.stderr)
+        return "other"
+    import json
+
+    resumed = json.loads(out.read_text())["resumed_episodes"]
+    print(f"[{root.name}] survived; the rerun resumed {resumed} of {EVAL_EPISODES} episodes")
+    return "survived"
+
+
 FAULTS = ("sigint", "sigkill", "enospc", "truncate", "flip", "train-sigint", "train-sigkill", "ckpt-truncate",
-          "ckpt-flip")  # fmt: skip
-TRAIN_FAULTS = FAULTS[5:]
+          "ckpt-flip", "eval-sigint", "eval-sigkill")  # fmt: skip
+TRAIN_FAULTS = FAULTS[5:9]
+EVAL_FAULTS = FAULTS[9:]
 
 
 def main() -> int:
@@ -297,6 +363,23 @@ def main() -> int:
             for step in (24, 30):
                 shutil.rmtree(ckpts / f"{step:06d}")
             point_last_at(ckpts / "000018")
+        eval_window, ckpt, reference = (0.0, 0.0), None, None
+        if set(EVAL_FAULTS) & set(args.faults):  # a checkpoint that fits card_slide, and an uninterrupted run
+            import json
+
+            from test_lerobot_plugin import make_tiny_dataset
+
+            from sata.experiments.steps import last_checkpoint, train_run
+
+            make_tiny_dataset(work / "eval_data", head_hw=(64, 64), hold=True)
+            config = {**_train_config(work / "eval_data"), "checkpoints": 1}
+            (work / "eval-train").mkdir()
+            train_run(work / "eval-train", config)
+            ckpt, _ = last_checkpoint(work / "eval-train" / "train")
+            eval_window = _timed_eval(ckpt, work / "eval-reference.json")
+            reference = _records(work / "eval-reference.json")
+            print(f"uninterrupted sata eval: first episode kept after {eval_window[0]:.1f} s, done after "
+                  f"{eval_window[1]:.1f} s; {[r['end_event'] for r in reference]}")  # fmt: skip
         counts = {}
         for fault in args.faults:
             tally = {"survived": 0, "clear error": 0, "other": 0}
@@ -310,6 +393,9 @@ def main() -> int:
                     outcome = _train_signal(root, data, sig, rng, window)
                 elif fault in ("ckpt-truncate", "ckpt-flip"):
                     outcome = _train_damage(root, data, fault, rng, base)
+                elif fault in EVAL_FAULTS:
+                    sig = signal.SIGINT if fault == "eval-sigint" else signal.SIGKILL
+                    outcome = _eval_signal(root, ckpt, sig, rng, eval_window, reference)
                 elif fault == "enospc":
                     outcome = _enospc(root, rng)
                 else:
@@ -326,7 +412,8 @@ def main() -> int:
         from sata.utils.io import atomic_write_json
 
         atomic_write_json(args.json, {"n": args.n, "seed": args.seed, "child_run_s": run_s,
-                                      "train_signal_window_s": list(window), "counts": counts})  # fmt: skip
+                                      "train_signal_window_s": list(window), "eval_signal_window_s": list(eval_window),
+                                      "counts": counts})  # fmt: skip
     return 0
 
 

@@ -161,3 +161,52 @@ def test_bad_checkpoints_and_arguments_get_one_clear_error(act_checkpoint, tmp_p
         r = subprocess.run([*cli, "--policy", str(policy), "--episodes", episodes], capture_output=True, text=True,
                            timeout=300, check=False)  # fmt: skip
         assert r.returncode == 2 and message in r.stderr and "Traceback" not in r.stderr, r.stderr[-2000:]
+
+
+def test_an_interrupted_evaluation_resumes_from_its_finished_episodes(act_checkpoint, tmp_path):
+    """Episodes already in the progress file (same checkpoint, seeds, settings) are not run again, a line cut
+    short by a kill is dropped, and the resumed result equals an uninterrupted one; another setting starts over."""
+    import json
+
+    from sata.eval import progress
+
+    _, out = act_checkpoint
+    overrides = {"episode_s": 0.3}
+    reference = evaluate(out, "usb_insert", 3, env_overrides=overrides)
+    assert reference["resumed_episodes"] == 0
+
+    def same(a: dict, b: dict) -> dict:  # an episode's record without its wall-clock time
+        return {k: v for k, v in a.items() if k != "wall_s"} == {k: v for k, v in b.items() if k != "wall_s"}
+
+    path = tmp_path / "eval.json.episodes.jsonl"
+    first = reference["episode_records"][0]
+    key = progress.evaluation_key(resolve_checkpoint(out), "usb_insert", [r["seed"] for r in
+                                  reference["episode_records"]], "evaluation", overrides, {})  # fmt: skip
+    path.write_text(json.dumps(key) + "\n" + json.dumps(first) + "\n" + '{"seed": 12, "is_su')  # killed mid-line
+    resumed = evaluate(out, "usb_insert", 3, env_overrides=overrides, progress_path=path)
+    assert resumed["resumed_episodes"] == 1 and resumed["episodes"] == 3
+    assert resumed["episode_records"][0] == first  # read back, not run again
+    assert all(same(a, b) for a, b in zip(resumed["episode_records"], reference["episode_records"], strict=True))
+    for k in ("success_rate", "first_contact_success_rate", "completion_time_s"):
+        assert json.dumps(resumed[k]) == json.dumps(reference[k])  # (NaN without a success)
+    lines = path.read_text().splitlines()  # the header and the three episodes, the cut line gone
+    assert json.loads(lines[0]) == key and sorted(json.loads(x)["seed"] for x in lines[1:]) == sorted(
+        r["seed"] for r in reference["episode_records"])  # fmt: skip
+    # The same file under other inference settings: not reused.
+    again = evaluate(out, "usb_insert", 3, env_overrides=overrides, progress_path=path,
+                     inference={"n_action_steps": 5})  # fmt: skip
+    assert again["resumed_episodes"] == 0
+    assert any("episodes of another evaluation" in w and str(path) in w for w in again["warnings"])
+    # `sata eval --json F` keeps its episodes in F.episodes.jsonl while it runs and removes it once F is written.
+    from sata.cli import main
+
+    out_json = tmp_path / "cli" / "eval.json"
+    out_json.parent.mkdir()
+    path = progress.progress_path_for(out_json)
+    reference_seeds = [r["seed"] for r in reference["episode_records"]]
+    key = progress.evaluation_key(resolve_checkpoint(out), "usb_insert", reference_seeds[:1], "evaluation", None, {})
+    path.write_text(json.dumps(key) + "\n" + json.dumps({**first, "wall_s": -1.0}) + "\n")
+    assert main(["eval", "--policy", str(out), "--task", "usb_insert", "--episodes", "1", "--json", str(out_json)]) == 0
+    written = json.loads(out_json.read_text())
+    assert written["resumed_episodes"] == 1 and written["episode_records"][0]["wall_s"] == -1.0
+    assert not path.exists()

@@ -16,7 +16,9 @@ import torch
 from sata.robot import FINGERS, ROBOT_JOINTS
 
 
-def make_tiny_dataset(root: Path, episodes: int = 2, frames: int = 20):
+def make_tiny_dataset(root: Path, episodes: int = 2, frames: int = 20, head_hw: tuple[int, int] = (32, 32),
+                      hold: bool = False):
+    """Random frames; ``hold``: every action equals its state (a policy trained on it holds still)."""
     from lerobot.datasets import LeRobotDataset
 
     J = len(ROBOT_JOINTS)
@@ -24,7 +26,7 @@ def make_tiny_dataset(root: Path, episodes: int = 2, frames: int = 20):
     features = {
         "observation.state": {"dtype": "float32", "shape": (J,), "names": list(ROBOT_JOINTS)},
         "action": {"dtype": "float32", "shape": (J,), "names": list(ROBOT_JOINTS)},
-        "observation.images.head": {**image, "shape": (32, 32, 3)},
+        "observation.images.head": {**image, "shape": (*head_hw, 3)},
     }
     for f in FINGERS:
         features[f"observation.images.tactile_{f}"] = {**image, "shape": (16, 16, 3)}
@@ -32,10 +34,11 @@ def make_tiny_dataset(root: Path, episodes: int = 2, frames: int = 20):
     rng = np.random.default_rng(0)
     for _ in range(episodes):
         for _ in range(frames):
+            state = rng.uniform(-0.3, 0.3, J).astype(np.float32)
             frame = {
-                "observation.state": rng.uniform(-0.3, 0.3, J).astype(np.float32),
-                "action": rng.uniform(-0.3, 0.3, J).astype(np.float32),
-                "observation.images.head": rng.integers(0, 255, (32, 32, 3), dtype=np.uint8),
+                "observation.state": state,
+                "action": state.copy() if hold else rng.uniform(-0.3, 0.3, J).astype(np.float32),
+                "observation.images.head": rng.integers(0, 255, (*head_hw, 3), dtype=np.uint8),
                 "task": "touch",
             }
             for f in FINGERS:

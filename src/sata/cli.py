@@ -345,20 +345,28 @@ def _run_eval(args: argparse.Namespace) -> int:
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    from sata.eval.progress import progress_path_for
+
+    # With --json, finished episodes are kept beside it until it is written: an interrupted run resumes.
+    progress = progress_path_for(args.json) if args.json else None
     try:
         result = evaluate(args.policy, args.task, args.episodes, workers=args.workers, seed_start=args.seed_start,
                           video_dir=args.video, n_videos=args.videos, device=args.device, inference=inference,
-                          seed_range="collection" if args.collection_seeds else "evaluation")  # fmt: skip
+                          seed_range="collection" if args.collection_seeds else "evaluation",
+                          progress_path=progress)  # fmt: skip
     except (FileNotFoundError, ValueError) as e:  # a bad checkpoint or argument: one line, no traceback
         print(f"error: {e}", file=sys.stderr)
         return 2
     for warning in result.get("warnings", []):
         print(f"warning: {warning}", file=sys.stderr)
+    if result.get("resumed_episodes"):
+        print(f"resumed: {result['resumed_episodes']} of {result['episodes']} episodes were already in {progress}")
     print(format_summary(result))
     if args.json:
         from sata.utils.io import atomic_write_json
 
         print(f"wrote {atomic_write_json(args.json, result)}")
+        progress.unlink(missing_ok=True)
     return 0
 
 

@@ -166,7 +166,7 @@ def to_policy_batch(obs: dict[str, np.ndarray], task: str, image_keys=None) -> d
 
 
 def _episodes(args: tuple) -> list[dict]:
-    policy_path, task, seeds, device, video_dir, video_seeds, overrides, inference = args
+    policy_path, task, seeds, device, video_dir, video_seeds, overrides, inference, progress_path = args
     import torch
 
     import sata  # noqa: F401  (MUJOCO_GL before mujoco)
@@ -205,6 +205,10 @@ def _episodes(args: tuple) -> list[dict]:
             write_video(frames, out, env.fps)
             record["video"] = str(out)
         records.append(record)
+        if progress_path is not None:
+            from sata.eval.progress import append
+
+            append(progress_path, record)
     env.close()
     return records
 
@@ -222,11 +226,15 @@ def evaluate(
     env_overrides: dict | None = None,
     inference: dict | None = None,
     seed_range: str = "evaluation",
+    progress_path: str | Path | None = None,
 ) -> dict:
     """Rolls the policy out on ``episodes`` evaluation seeds; returns the summary and per-episode records.
     ``inference``: ``inference_settings(...)`` overrides of the checkpoint's chunk execution. ``seed_range``
     "collection" rolls out on the collection seeds instead (the initial states demonstrations are recorded
-    from): a diagnostic of how well a policy reproduces its own training episodes, never a result."""
+    from): a diagnostic of how well a policy reproduces its own training episodes, never a result.
+    ``progress_path``: a JSON-lines file that keeps each finished episode (``sata.eval.progress``); episodes
+    already in it for the same checkpoint, seeds and settings are not run again (``resumed_episodes``). The
+    caller removes it once the result is written."""
     from sata.data.seeds import collection_seeds, evaluation_seeds
     from sata.envs import task_class
 
@@ -243,17 +251,28 @@ def evaluate(
     config = json.loads((path / "config.json").read_text())
     seeds = ranges[seed_range](episodes, start=seed_start)
     video_seeds = set(seeds[:n_videos]) if video_dir is not None else set()
-    workers = max(1, min(workers, len(seeds)))
     inference = inference or {}
-    jobs = [(str(path), task, seeds[i::workers], device, video_dir, video_seeds, env_overrides, inference)
-            for i in range(workers)]  # fmt: skip
+    done: dict[int, dict] = {}
+    if progress_path is not None:
+        from sata.eval import progress
+
+        progress_path = Path(progress_path)
+        key = progress.evaluation_key(path, task, seeds, seed_range, env_overrides, inference)
+        done, note = progress.resume(progress_path, key)
+        warnings += [note] if note else []
+    todo = [s for s in seeds if s not in done]
+    workers = max(1, min(workers, len(todo)))
+    jobs = [(str(path), task, todo[i::workers], device, video_dir, video_seeds, env_overrides, inference,
+             None if progress_path is None else str(progress_path)) for i in range(workers)]  # fmt: skip
     t0 = time.perf_counter()
-    if workers == 1:
+    if not todo:
+        parts = []
+    elif workers == 1:
         parts = [_episodes(jobs[0])]
     else:
         with mp.get_context("spawn").Pool(workers) as pool:
             parts = pool.map(_episodes, jobs)
-    records = sorted((r for p in parts for r in p), key=lambda r: r["seed"])
+    records = sorted([*done.values(), *(r for p in parts for r in p)], key=lambda r: r["seed"])
     return {
         "task": task,
         "policy_path": str(path),
@@ -265,6 +284,7 @@ def evaluate(
         "env_overrides": env_overrides or {},
         "inference": {k: inference.get(k, config.get(k)) for k in INFERENCE_KEYS},
         "wall_s": time.perf_counter() - t0,
+        "resumed_episodes": len(done),
         "warnings": warnings,
         **summarize(records),
         "episode_records": records,

@@ -77,6 +77,7 @@ def run_ladder(
 ) -> dict:
     """Trains (or resumes) every (method, seed) of ``task`` with every checkpoint kept, then evaluates rung 1
     (the last checkpoint under every setting) and rung 2 (every checkpoint under ``rung2_setting``)."""
+    from sata.eval.progress import progress_path_for
     from sata.eval.rollout import evaluate, format_summary, inference_settings
     from sata.experiments import protocol
 
@@ -106,10 +107,13 @@ def run_ladder(
                 result = json.loads(dest.read_text())
             else:
                 inference = inference_settings(**INFERENCE[name])
-                result = evaluate(path, task, eval_episodes, inference=inference, env_overrides=eval_env_overrides)
+                progress = progress_path_for(dest)  # an interrupted evaluation resumes from its episodes
+                result = evaluate(path, task, eval_episodes, inference=inference, env_overrides=eval_env_overrides,
+                                  progress_path=progress)  # fmt: skip
                 result.update({"key": spec.key, "method": spec.method, "seed": spec.seed, "train_step": step,
                                "setting": name})  # fmt: skip
                 atomic_write_json(dest, result)
+                progress.unlink(missing_ok=True)
                 print_fn(f"[ladder] {spec.key} step {step} {name}: {format_summary(result)}")
             rows.append({"key": spec.key, "method": spec.method, "seed": spec.seed, "rung": int(stem[4]),
                          "setting": name, "step": step, **_summary(result)})  # fmt: skip

@@ -190,8 +190,9 @@ def prepare_folder(rdir: Path, config: dict, overwrite: bool, reevaluate: bool =
         rdir.mkdir(parents=True)
         return "new"
     if reevaluate or _diff(old, config, EVAL_KEYS):
-        for name in ("eval.json", "eval_source.json"):
+        for name in ("eval.json", "eval_source.json"):  # with the episodes an interrupted evaluation kept
             (rdir / name).unlink(missing_ok=True)
+            (rdir / f"{name}.episodes.jsonl").unlink(missing_ok=True)
         shutil.rmtree(rdir / "videos", ignore_errors=True)
     done = (rdir / "eval.json").exists() and (config["eval_source_env_overrides"] is None
                                                or (rdir / "eval_source.json").exists())  # fmt: skip
@@ -472,6 +473,7 @@ def train_step(job: RunJob, on_step: Callable[[int], None] | None = None) -> dic
 def evaluate_step(job: RunJob, model: str | Path, train_step: int, workers: int = 1, say: Say = print) -> list[dict]:
     """Evaluates the checkpoint in the run's target region (``eval.json``) and, in the transfer experiment, in
     its source region (``eval_source.json``); returns [{name, wall_s, summary}] of each."""
+    from sata.eval.progress import progress_path_for
     from sata.eval.rollout import evaluate, format_summary
 
     config, spec = job.config, job.spec
@@ -480,12 +482,15 @@ def evaluate_step(job: RunJob, model: str | Path, train_step: int, workers: int 
     done = []
     for name, overrides in evals:
         t0 = time.perf_counter()
+        progress = progress_path_for(job.rdir / name)  # an interrupted evaluation resumes from its episodes
         result = evaluate(model, spec.task, config["eval_episodes"], workers=workers, device=config["device"],
                           video_dir=job.rdir / "videos" if config["n_videos"] else None, n_videos=config["n_videos"],
-                          env_overrides=overrides or None, inference=config["inference"] or None)  # fmt: skip
+                          env_overrides=overrides or None, inference=config["inference"] or None,
+                          progress_path=progress)  # fmt: skip
         result.update({"key": spec.key, "experiment": spec.experiment, "method": spec.method, "seed": spec.seed,
                        "train_step": train_step, "region": name[:-5]})  # fmt: skip
         atomic_write_json(job.rdir / name, result)
+        progress.unlink(missing_ok=True)
         summary = format_summary(result)
         say(f"{name}: {summary}")
         done.append({"name": name, "wall_s": time.perf_counter() - t0, "summary": summary})
