@@ -28,10 +28,11 @@ than the newest intact one, or a final checkpoint that does not load.
 
 Evaluation faults (`sata eval --json`, which keeps each finished episode beside its JSON until it is written;
 a `sata benchmark` evaluation step does the same): a `sata`-preset checkpoint trained 30 steps on a tiny
-dataset shaped like card_slide's head camera, tactile pads and state whose actions equal its states (so the
-policy holds still and every episode runs its full 10 s), rolled out on 4 card_slide episodes:
-- eval-sigint, eval-sigkill: the signal at a uniformly random moment between the first episode's end and the
-  end of an uninterrupted `sata eval` run (timed first), then the same command again.
+dataset shaped like card_slide's head camera, tactile pads and state whose actions are its states plus 1 mrad
+of noise (so the policy barely moves), rolled out on 8 card_slide episodes:
+- eval-sigint, eval-sigkill: the signal at a uniformly random moment after the run's first episode is kept,
+  within the time an uninterrupted `sata eval` took from its first kept episode to its last (timed first),
+  then the same command again (it reports how many episodes it resumed).
 Survived: the rerun exits 0 and its JSON holds the records of an uninterrupted run (wall-clock times aside),
 with the progress file gone. Other: anything else.
 """
@@ -225,7 +226,10 @@ def _train_rerun(rdir: Path, data: Path, expect_start: int) -> str:
         return "other"
     starts = [int(m) for m in re.findall(r"session start_step=(\d+)", (rdir / "train.log").read_text())]
     if step == TRAIN_STEPS and (expect_start >= TRAIN_STEPS or (starts and starts[-1] == expect_start)):
-        return "survived"  # (a signal after the run's end leaves nothing to resume: the rerun just finds it)
+        # (a signal after the run's end leaves nothing to resume: the rerun just finds it)
+        print(f"[{rdir.name}] survived; " + (f"the rerun resumed from step {expect_start}" if expect_start <
+              TRAIN_STEPS else "the interrupted run had already finished"))  # fmt: skip
+        return "survived"
     print(f"[{rdir.name}] other: ended at step {step}, resumed from {starts[-1:]}, expected {expect_start}",
           file=sys.stderr)
     return "other"
@@ -257,7 +261,7 @@ def _train_damage(rdir: Path, data: Path, how: str, rng: random.Random, base: Pa
     return _train_rerun(rdir, data, int(newest.name) - TRAIN_EVERY)
 
 
-EVAL_EPISODES = 4
+EVAL_EPISODES = 8
 
 
 def _eval_cmd(ckpt: Path, out: Path) -> list[str]:
@@ -272,21 +276,26 @@ def _records(path: Path) -> list[dict]:
     return [{k: v for k, v in r.items() if k != "wall_s"} for r in records]
 
 
+def _kept(progress: Path) -> int:
+    try:
+        return max(0, len(progress.read_text().splitlines()) - 1)
+    except OSError:
+        return 0
+
+
 def _timed_eval(ckpt: Path, out: Path) -> tuple[float, float]:
-    """Runs `sata eval` uninterrupted; returns (s until the first episode was kept, s until the end)."""
+    """Runs `sata eval` uninterrupted; returns when (s) its first and its last episode were kept."""
     from sata.eval.progress import progress_path_for
 
-    t0, first = time.perf_counter(), None
+    t0, times = time.perf_counter(), {}
     proc = subprocess.Popen(_eval_cmd(ckpt, out), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     progress = progress_path_for(out)
     while proc.poll() is None:
-        if first is None and progress.exists() and len(progress.read_text().splitlines()) > 1:
-            first = time.perf_counter() - t0
-        time.sleep(0.05)
-    if proc.returncode != 0:
-        raise RuntimeError(f"the uninterrupted sata eval failed (exit {proc.returncode})")
-    end = time.perf_counter() - t0
-    return (first if first is not None else 0.0), end
+        times.setdefault(_kept(progress), time.perf_counter() - t0)
+        time.sleep(0.01)
+    if proc.returncode != 0 or len(times) < 2:
+        raise RuntimeError(f"the uninterrupted sata eval failed (exit {proc.returncode}, kept {sorted(times)})")
+    return times.get(1, 0.0), times[max(times)]
 
 
 def _eval_signal(root: Path, ckpt: Path, sig: int, rng: random.Random, window: tuple[float, float],
@@ -296,7 +305,10 @@ def _eval_signal(root: Path, ckpt: Path, sig: int, rng: random.Random, window: t
     root.mkdir(parents=True)
     out = root / "eval.json"
     proc = subprocess.Popen(_eval_cmd(ckpt, out), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    time.sleep(rng.uniform(*window))
+    progress = progress_path_for(out)  # from this run's first kept episode, as long as the rest took uninterrupted
+    while proc.poll() is None and _kept(progress) < 1:
+        time.sleep(0.01)
+    time.sleep(rng.uniform(0.0, window[1] - window[0]))
     proc.send_signal(sig)
     proc.wait()
     rerun = subprocess.run(_eval_cmd(ckpt, out), capture_output=True, text=True)
@@ -326,6 +338,10 @@ def main() -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", help="write the counts here")
     args = ap.parse_args()
+    # A program started in the background by a non-interactive shell (`nohup ... &`) inherits SIGINT ignored, and
+    # so would every child it starts: the sigint faults would then be no-ops. Python's own handler is reset to
+    # the default on exec, so the children get a KeyboardInterrupt as a user's Ctrl-C gives one.
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     rng = random.Random(args.seed)
     work = Path(tempfile.mkdtemp(prefix="sata-reliability-"))
     try:
@@ -378,7 +394,7 @@ def main() -> int:
             ckpt, _ = last_checkpoint(work / "eval-train" / "train")
             eval_window = _timed_eval(ckpt, work / "eval-reference.json")
             reference = _records(work / "eval-reference.json")
-            print(f"uninterrupted sata eval: first episode kept after {eval_window[0]:.1f} s, done after "
+            print(f"uninterrupted sata eval: first episode kept after {eval_window[0]:.1f} s, the last after "
                   f"{eval_window[1]:.1f} s; {[r['end_event'] for r in reference]}")  # fmt: skip
         counts = {}
         for fault in args.faults:

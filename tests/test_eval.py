@@ -192,6 +192,12 @@ def test_an_interrupted_evaluation_resumes_from_its_finished_episodes(act_checkp
     lines = path.read_text().splitlines()  # the header and the three episodes, the cut line gone
     assert json.loads(lines[0]) == key and sorted(json.loads(x)["seed"] for x in lines[1:]) == sorted(
         r["seed"] for r in reference["episode_records"])  # fmt: skip
+    # Two worker processes append to one file: every episode is kept, as one run would have it.
+    two = tmp_path / "two.jsonl"
+    parallel = evaluate(out, "usb_insert", 3, env_overrides=overrides, progress_path=two, workers=2)
+    assert all(same(a, b) for a, b in zip(parallel["episode_records"], reference["episode_records"], strict=True))
+    assert sorted(json.loads(x)["seed"] for x in two.read_text().splitlines()[1:]) == [
+        r["seed"] for r in reference["episode_records"]]  # fmt: skip
     # The same file under other inference settings: not reused.
     again = evaluate(out, "usb_insert", 3, env_overrides=overrides, progress_path=path,
                      inference={"n_action_steps": 5})  # fmt: skip

@@ -18,7 +18,8 @@ from sata.robot import FINGERS, ROBOT_JOINTS
 
 def make_tiny_dataset(root: Path, episodes: int = 2, frames: int = 20, head_hw: tuple[int, int] = (32, 32),
                       hold: bool = False):
-    """Random frames; ``hold``: every action equals its state (a policy trained on it holds still)."""
+    """Random frames; ``hold``: every action is its state plus 1 mrad (or mm) of noise, so a policy trained on it
+    (with ``action_residual``, which needs offsets that vary) holds still."""
     from lerobot.datasets import LeRobotDataset
 
     J = len(ROBOT_JOINTS)
@@ -37,7 +38,8 @@ def make_tiny_dataset(root: Path, episodes: int = 2, frames: int = 20, head_hw: 
             state = rng.uniform(-0.3, 0.3, J).astype(np.float32)
             frame = {
                 "observation.state": state,
-                "action": state.copy() if hold else rng.uniform(-0.3, 0.3, J).astype(np.float32),
+                "action": (state + rng.normal(0, 1e-3, J).astype(np.float32)) if hold
+                else rng.uniform(-0.3, 0.3, J).astype(np.float32),
                 "observation.images.head": rng.integers(0, 255, (*head_hw, 3), dtype=np.uint8),
                 "task": "touch",
             }
