@@ -24,8 +24,6 @@ from sata.envs.arm import arm_q_for_palm, palm_in_world
 from sata.robot import ARM_JOINTS, HAND_BASE_LINK, bimanual_urdf_path, hand_urdf_path
 from sata.sim.robot import SimConfig, SimRobot, _look_quat
 
-STATE_MARGIN = 0.05  # rad or m beyond the joint ranges that observation.state's space allows (soft limits)
-
 
 @dataclass(frozen=True)
 class TaskConfig:
@@ -176,8 +174,12 @@ class SataEnv(gym.Env):
         self.action_space = gym.spaces.Box(self.joint_low, self.joint_high, dtype=np.float32)
         H, W = config.sim.camera_hw
         R, C = config.sim.tactile.rows, config.sim.tactile.cols
-        # MuJoCo's joint limits are soft: a joint can sit a hair beyond its range under load.
-        margin = np.float32(STATE_MARGIN)
+        # MuJoCo's joint limits are soft, and a finger jammed between the hand and the table goes well past its
+        # range (random actions for 20 episodes: card_slide's ring abduction 0.47 rad past it, usb_insert's
+        # middle flexion 0.16; gymnasium's check_env found a 0.07 rad overshoot about one run in three with a
+        # 0.05 rad margin). So observation.state's space allows half a turn beyond every range; the ranges
+        # themselves are the action space's bounds (joint_low/high).
+        margin = np.float32(np.pi)
         spaces = {
             "observation.state": gym.spaces.Box(self.joint_low - margin, self.joint_high + margin, dtype=np.float32)
         }
