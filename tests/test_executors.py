@@ -92,6 +92,10 @@ def _trainings(out) -> list[int]:
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+def _published_steps(ckpts: Path) -> list[int]:
+    return [int(p.name) for p in ckpts.iterdir() if p.name.isdigit()] if ckpts.is_dir() else []
+
+
 def test_killed_under_ray_resumes(local_benchmark, tmp_path):
     """SIGKILL to a Ray benchmark mid-training: no training is left running, and a rerun resumes the run from its
     last checkpoint and finishes it. The other run of the plan fails (its folder holds something else) without
@@ -110,9 +114,11 @@ def test_killed_under_ray_resumes(local_benchmark, tmp_path):
     proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         deadline = time.monotonic() + 300
-        while not (train.exists() and (have := last_checkpoint(train)) and have[1] >= 6):
+        # A published checkpoint (a rename makes <step>/ appear whole) is looked for by name: verifying it here
+        # (hashing every file) took long enough on a loaded machine for the run to finish first.
+        while not _published_steps(train / "checkpoints"):
             assert proc.poll() is None and time.monotonic() < deadline, "no checkpoint before the benchmark ended"
-            time.sleep(0.2)
+            time.sleep(0.05)
         proc.send_signal(signal.SIGKILL)  # the hardest stop: no handler runs in the driver
         proc.wait(timeout=60)
     finally:
