@@ -107,7 +107,7 @@ def test_killed_under_ray_resumes(local_benchmark, tmp_path):
     bad.mkdir(parents=True)
     (bad / "notes.txt").write_text("not a run")
     args = [sys.executable, "-m", "sata.cli", "benchmark", "--preset", "demo", "--out", str(out), "--executor", "ray",
-            "--ray-cpus", "2", "--demos", "2", "--steps", "24", "--checkpoints", "4", "--batch-size", "2",
+            "--ray-cpus", "2", "--demos", "2", "--steps", "99", "--checkpoints", "3", "--batch-size", "2",
             "--eval-episodes", "1", "--eval-env", "episode_s=1.0", "--videos", "0"]  # fmt: skip
     rdir = out / "runs/usb_insert/sata/seed0"
     train = rdir / "train"
@@ -129,7 +129,9 @@ def test_killed_under_ray_resumes(local_benchmark, tmp_path):
         time.sleep(0.5)
     assert _trainings(out) == []
     stopped_at = last_checkpoint(train)[1]
-    assert 6 <= stopped_at < 24 and not (rdir / "eval.json").exists()
+    # A checkpoint every 33 steps. The training dies when Ray notices its driver is gone, which on a loaded
+    # machine took long enough for 24 steps to finish (CI: 24 < 24); 99 steps leave room for it.
+    assert 33 <= stopped_at < 99 and not (rdir / "eval.json").exists()
 
     done = subprocess.run(args, capture_output=True, text=True, timeout=600)
     assert done.returncode == 1, done.stderr[-3000:]  # the tampered run failed, and only it
@@ -137,8 +139,8 @@ def test_killed_under_ray_resumes(local_benchmark, tmp_path):
     assert "1 of 2 runs finished; 1 failed: usb_insert/vision_only/seed0 (train: RunConfigMismatchError" in done.stdout
     log = (rdir / "train.log").read_text()
     assert f"session start_step={stopped_at} " in log and "--resume=true" in log
-    assert last_checkpoint(train)[1] == 24 and (rdir / "eval.json").is_file()
-    assert parse_loss(log)["steps"] == list(range(1, 25))  # both sessions' steps, each logged once
+    assert last_checkpoint(train)[1] == 99 and (rdir / "eval.json").is_file()
+    assert parse_loss(log)["steps"] == list(range(1, 100))  # both sessions' steps, each logged once
     assert sorted(p.name for p in bad.iterdir()) == ["notes.txt"]  # left as it was
 
 
