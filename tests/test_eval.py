@@ -216,3 +216,43 @@ def test_an_interrupted_evaluation_resumes_from_its_finished_episodes(act_checkp
     written = json.loads(out_json.read_text())
     assert written["resumed_episodes"] == 1 and written["episode_records"][0]["wall_s"] == -1.0
     assert not path.exists()
+
+
+def test_blank_tactile_gives_the_policy_the_no_contact_reading(act_checkpoint, monkeypatch):
+    """The sensor ablation (``sata eval --blank-tactile``): the blanked pads reach the policy as depth 0 and
+    zero shear (code 128, TactileImageConfig's fixed scale), every other input as the environment gave it; the
+    environment itself still feels the contact (the plug is grasped from the first step in ``usb_insert``)."""
+    import numpy as np
+
+    from sata.eval import rollout
+
+    _, out = act_checkpoint
+    seen: list[dict] = []
+    real = rollout.to_policy_batch
+
+    def spy(obs, task, image_keys=None):
+        seen.append({k: np.array(v) for k, v in obs.items()})
+        return real(obs, task, image_keys)
+
+    monkeypatch.setattr(rollout, "to_policy_batch", spy)
+    overrides = {"episode_s": 0.2}
+    evaluate(out, "usb_insert", 1, env_overrides=overrides)
+    truth, seen[:] = list(seen), []
+    thumb, index = "observation.images.tactile_thumb", "observation.images.tactile_index"
+    assert truth[0][thumb][..., 0].max() > 0  # the grasp presses the thumb's pad from the start
+    result = evaluate(out, "usb_insert", 1, env_overrides=overrides, blank_tactile=["thumb_tactile"])
+    assert result["blank_tactile"] == ["thumb_tactile"]
+    first = seen[0]
+    assert (first[thumb][..., 0] == 0).all() and (first[thumb][..., 1:] == 128).all()
+    for key in truth[0]:  # the first step, before the ablation could change an action: all else identical
+        if key != thumb:
+            np.testing.assert_array_equal(first[key], truth[0][key], err_msg=key)
+    seen[:] = []
+    evaluate(out, "usb_insert", 1, env_overrides=overrides, blank_tactile=[])  # every pad
+    pads = [k for k in seen[0] if k.startswith("observation.images.tactile_")]
+    assert thumb in pads and index in pads
+    for obs in seen:
+        for k in pads:
+            assert (obs[k][..., 0] == 0).all() and (obs[k][..., 1:] == 128).all(), k
+    with pytest.raises(ValueError, match=r"'pinky_tactile'.*its sensor links: .*thumb_tactile"):
+        evaluate(out, "usb_insert", 1, env_overrides=overrides, blank_tactile=["pinky_tactile"])

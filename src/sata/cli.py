@@ -333,6 +333,9 @@ def _eval_arguments(p: argparse.ArgumentParser) -> None:
         metavar="M",
         help="query every step and average overlapping chunks with weights exp(-M i) (ACT: 0.01)",
     )
+    p.add_argument("--blank-tactile", nargs="*", metavar="LINK",
+                   help="sensor ablation: give the policy these pads' no-contact reading every step (no LINK: "
+                        "every pad), to measure what touch contributes in closed loop")  # fmt: skip
 
 
 def _run_eval(args: argparse.Namespace) -> int:
@@ -353,7 +356,7 @@ def _run_eval(args: argparse.Namespace) -> int:
         result = evaluate(args.policy, args.task, args.episodes, workers=args.workers, seed_start=args.seed_start,
                           video_dir=args.video, n_videos=args.videos, device=args.device, inference=inference,
                           seed_range="collection" if args.collection_seeds else "evaluation",
-                          progress_path=progress)  # fmt: skip
+                          progress_path=progress, blank_tactile=args.blank_tactile)  # fmt: skip
     except (FileNotFoundError, ValueError) as e:  # a bad checkpoint or argument: one line, no traceback
         print(f"error: {e}", file=sys.stderr)
         return 2

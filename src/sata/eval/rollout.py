@@ -165,8 +165,30 @@ def to_policy_batch(obs: dict[str, np.ndarray], task: str, image_keys=None) -> d
     return batch
 
 
+def blank_tactile_images(env, links: list[str] | None) -> dict[str, np.ndarray]:
+    """The no-contact reading of the named tactile pads (all of them for an empty list; none for ``None``):
+    observation key -> the (rows, cols, 3) uint8 image the pad shows when nothing touches it (depth 0, shear 0),
+    encoded at the dataset's fixed scales. Unknown links are refused with the task's sensor links listed."""
+    from sata.envs.base import tactile_key
+    from sata.sim.tactile import encode_tactile
+
+    if links is None:
+        return {}
+    known = list(env.sensor_links)
+    unknown = [link for link in links if link not in known]
+    if unknown:
+        raise ValueError(f"unknown tactile sensor link(s) {', '.join(map(repr, unknown))} for task "
+                         f"{env.name!r}; its sensor links: {', '.join(known)}")  # fmt: skip
+    blank: dict[str, np.ndarray] = {}
+    for link in links or known:
+        key = tactile_key(link)
+        rows, cols, _ = env.observation_space[key].shape
+        blank[key] = encode_tactile(np.zeros((3, rows, cols), np.float32))  # (3, R, C) -> (R, C, 3) uint8
+    return blank
+
+
 def _episodes(args: tuple) -> list[dict]:
-    policy_path, task, seeds, device, video_dir, video_seeds, overrides, inference, progress_path = args
+    policy_path, task, seeds, device, video_dir, video_seeds, overrides, inference, progress_path, blank = args
     import torch
 
     import sata  # noqa: F401  (MUJOCO_GL before mujoco)
@@ -178,6 +200,7 @@ def _episodes(args: tuple) -> list[dict]:
     if ENV_STATE_KEY in policy.config.input_features:  # a policy that reads the privileged state (rung 0)
         overrides.setdefault("privileged_state", True)
     env = make(task, **overrides)
+    blank_images = blank_tactile_images(env, blank)  # a sensor ablation: these pads always read "no contact"
     records = []
     for seed in seeds:
         obs, info = env.reset(seed=seed)
@@ -185,8 +208,9 @@ def _episodes(args: tuple) -> list[dict]:
         frames = [] if seed in video_seeds else None
         done, t0 = False, time.perf_counter()
         while not done:
+            seen = {**obs, **blank_images}  # what the policy is given (the env and the videos keep the truth)
             with torch.inference_mode():
-                action = post(policy.select_action(pre(to_policy_batch(obs, env.task_description))))
+                action = post(policy.select_action(pre(to_policy_batch(seen, env.task_description))))
             action = action.reshape(-1).cpu().numpy().astype(np.float32)
             if frames is not None:
                 from sata.viz.video import video_frame
@@ -227,6 +251,7 @@ def evaluate(
     inference: dict | None = None,
     seed_range: str = "evaluation",
     progress_path: str | Path | None = None,
+    blank_tactile: list[str] | None = None,
 ) -> dict:
     """Rolls the policy out on ``episodes`` evaluation seeds; returns the summary and per-episode records.
     ``inference``: ``inference_settings(...)`` overrides of the checkpoint's chunk execution. ``seed_range``
@@ -234,7 +259,9 @@ def evaluate(
     from): a diagnostic of how well a policy reproduces its own training episodes, never a result.
     ``progress_path``: a JSON-lines file that keeps each finished episode (``sata.eval.progress``); episodes
     already in it for the same checkpoint, seeds and settings are not run again (``resumed_episodes``). The
-    caller removes it once the result is written."""
+    caller removes it once the result is written. ``blank_tactile``: a sensor ablation, the tactile links whose
+    images the policy is given as the no-contact reading every step (an empty list: every pad), to measure
+    what touch contributes in closed loop; ``None`` (default) gives the policy every reading."""
     from sata.data.seeds import collection_seeds, evaluation_seeds
     from sata.envs import task_class
 
@@ -246,6 +273,13 @@ def evaluate(
         raise ValueError(f"episodes must be >= 1, got {episodes}")
     if workers < 1:
         raise ValueError(f"workers must be >= 1, got {workers}")
+    if blank_tactile is not None:
+        from sata.envs import make
+
+        probe = make(task, **(env_overrides or {}))
+        blank_tactile_images(probe, list(blank_tactile))  # unknown links fail here, before any worker starts
+        probe.close()
+        blank_tactile = list(blank_tactile)
     warnings = check_checkpoint(policy_path, task, env_overrides)
     path = resolve_checkpoint(policy_path)
     config = json.loads((path / "config.json").read_text())
@@ -257,13 +291,14 @@ def evaluate(
         from sata.eval import progress
 
         progress_path = Path(progress_path)
-        key = progress.evaluation_key(path, task, seeds, seed_range, env_overrides, inference)
+        key = progress.evaluation_key(path, task, seeds, seed_range, env_overrides, inference, blank_tactile)
         done, note = progress.resume(progress_path, key)
         warnings += [note] if note else []
     todo = [s for s in seeds if s not in done]
     workers = max(1, min(workers, len(todo)))
     jobs = [(str(path), task, todo[i::workers], device, video_dir, video_seeds, env_overrides, inference,
-             None if progress_path is None else str(progress_path)) for i in range(workers)]  # fmt: skip
+             None if progress_path is None else str(progress_path), blank_tactile)
+            for i in range(workers)]  # fmt: skip
     t0 = time.perf_counter()
     if not todo:
         parts = []
@@ -283,6 +318,7 @@ def evaluate(
         "seed_range": seed_range,
         "env_overrides": env_overrides or {},
         "inference": {k: inference.get(k, config.get(k)) for k in INFERENCE_KEYS},
+        "blank_tactile": blank_tactile,
         "wall_s": time.perf_counter() - t0,
         "resumed_episodes": len(done),
         "warnings": warnings,
@@ -302,7 +338,9 @@ def format_summary(result: dict) -> str:
             f"{result['first_contact_success_rate']:.2f} [{flo:.2f}, {fhi:.2f}]  time {time_s}"
             + (f"  progress {result['progress']:.2f}" if "progress" in result else "")
             + (f"  [inference {_inference_text(result['inference'])}]" if result.get("inference") else "")
-            + ("  [collection seeds: a diagnostic]" if result.get("seed_range") == "collection" else ""))  # fmt: skip
+            + ("  [collection seeds: a diagnostic]" if result.get("seed_range") == "collection" else "")
+            + (f"  [tactile blanked: {', '.join(result['blank_tactile']) or 'every pad'}]"
+               if result.get("blank_tactile") is not None else ""))  # fmt: skip
 
 
 def _inference_text(inference: dict) -> str:
