@@ -6,6 +6,7 @@ agrees with MuJoCo's palm pose."""
 from __future__ import annotations
 
 import itertools
+import math
 
 import numpy as np
 import pytest
@@ -141,7 +142,11 @@ def test_expert_succeeds(task):
         obs, info = env.reset(seed=seed)
         expert = env.make_expert()
         expert.reset()
-        done, progress, best_fan = False, [info["progress"]], 0.0
+        done, progress, best_fan, touched = False, [info["progress"]], 0.0, False
+        if task == "card_slide":  # at reset the card lies flat and nothing touches it: the whole target to go
+            start = env.end_state()
+            assert not start["thumb_on_card"]
+            assert start["fan_error_deg"] == pytest.approx(-math.degrees(env.fan_target_rad), abs=0.5)
         while not done:
             obs, _, term, trunc, info = env.step(expert.act(obs))
             done = term or trunc
@@ -149,7 +154,12 @@ def test_expert_succeeds(task):
             if task == "card_slide" and not done:
                 best_fan = max(best_fan, env.fan_angle() / env.fan_target_rad)
                 assert info["progress"] == pytest.approx(min(best_fan, 1.0), abs=1e-9)
+                touched |= env.end_state()["thumb_on_card"]
         assert info["is_success"], (seed, info)
+        if task == "card_slide":  # success is the thumb lifted off with the card within tolerance of the target
+            end = env.end_state()
+            assert touched and not end["thumb_on_card"]
+            assert abs(end["fan_error_deg"]) <= end["fan_tol_deg"] == env.config.fan_tol_deg
         assert 0 < info["completion_time_s"] <= env.config.episode_s
         # Graded progress: 0 at reset, never decreasing, 1 at success.
         assert progress[0] == 0.0 and progress[-1] == 1.0

@@ -50,6 +50,7 @@ def test_stock_act_checkpoint_evaluates(act_checkpoint, tmp_path):
     assert not collected & {r["seed"] for r in records}
     for r in records:
         assert r["end_event"] in ("success", "timeout", "dropped") and r["time_s"] == pytest.approx(0.5, abs=0.04)
+        assert r["end_state"] == {}  # usb_insert adds no facts of its own (card_slide does: tests/test_envs.py)
     n_ok = sum(r["is_success"] for r in records)
     assert result["success_rate"] == n_ok / 2
     assert result["success_rate_ci"] == pytest.approx(list(wilson_interval(n_ok, 2)))

@@ -229,6 +229,12 @@ class SataEnv(gym.Env):
         """Privileged, JSON-serialisable facts of the episode (the sampled randomisation)."""
         return {}
 
+    def end_state(self) -> dict[str, Any]:
+        """JSON-serialisable facts of the state now, for telling failures apart after an episode (``sata eval``
+        records them per episode as ``end_state``); tasks add their own. Computed from the simulation, never
+        observed by a policy."""
+        return {}
+
     def privileged_state(self) -> np.ndarray:
         """(privileged_dim,) float32: what the privileged expert knows and the observations do not carry
         directly, as poses in the arm's base frame (``pose9``: m, then the 6D rotation) and task scalars. Each

@@ -278,6 +278,13 @@ class CardSlideEnv(SataEnv):
         return TaskEvents(success=bool(success and failure is None), failure=failure, contact=thumb,
                           progress_m=float(angle * CARD_RADIUS_M), progress=float(progress))  # fmt: skip
 
+    def end_state(self) -> dict:
+        """The card's fan angle against the target (deg; positive: past it), and whether the thumb still touches
+        the card: a timeout at full progress is either held at the target (touching) or left out of tolerance."""
+        _, thumb, _, _ = self._contacts()
+        return {"fan_error_deg": math.degrees(self.fan_angle() - self.fan_target_rad),
+                "fan_tol_deg": self.config.fan_tol_deg, "thumb_on_card": bool(thumb)}  # fmt: skip
+
     def task_state(self) -> dict:
         return {**self.deck_params, "T_world_deck": self.T_world_deck.tolist(),
                 "T_world_base": self.T_world_base.tolist()}  # fmt: skip

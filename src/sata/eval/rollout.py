@@ -221,6 +221,7 @@ def _episodes(args: tuple) -> list[dict]:
         record = {"seed": seed, "wall_s": time.perf_counter() - t0}
         record.update({k: info[k] for k in ("is_success", "first_contact_success", "completion_time_s", "end_event",
                                             "first_contact_time_s", "time_s", "progress")})  # fmt: skip
+        record["end_state"] = env.end_state()  # why it ended, for the failure analysis (not observed)
         if frames is not None:
             from sata.viz.video import video_frame, write_video
 
