@@ -223,6 +223,8 @@ def test_blank_tactile_gives_the_policy_the_no_contact_reading(act_checkpoint, m
     """The sensor ablation (``sata eval --blank-tactile``): the blanked pads reach the policy as depth 0 and
     zero shear (code 128, TactileImageConfig's fixed scale), every other input as the environment gave it; the
     environment itself still feels the contact (the plug is grasped from the first step in ``usb_insert``)."""
+    import json
+
     import numpy as np
 
     from sata.eval import rollout
@@ -255,5 +257,11 @@ def test_blank_tactile_gives_the_policy_the_no_contact_reading(act_checkpoint, m
     for obs in seen:
         for k in pads:
             assert (obs[k][..., 0] == 0).all() and (obs[k][..., 1:] == 128).all(), k
+    # An interrupted ablation resumes only from episodes of the same ablation.
+    from sata.eval import progress
+
+    keys = [progress.evaluation_key(resolve_checkpoint(out), "usb_insert", [1], "evaluation", overrides, {}, blank)
+            for blank in (None, [], ["thumb_tactile"])]  # fmt: skip
+    assert len({json.dumps(k, sort_keys=True) for k in keys}) == 3
     with pytest.raises(ValueError, match=r"'pinky_tactile'.*its sensor links: .*thumb_tactile"):
         evaluate(out, "usb_insert", 1, env_overrides=overrides, blank_tactile=["pinky_tactile"])
