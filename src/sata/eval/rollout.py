@@ -274,13 +274,13 @@ def evaluate(
         raise ValueError(f"episodes must be >= 1, got {episodes}")
     if workers < 1:
         raise ValueError(f"workers must be >= 1, got {workers}")
-    if blank_tactile is not None:
+    if blank_tactile is not None:  # unknown links fail here, before any worker starts
         from sata.envs import make
 
-        probe = make(task, **(env_overrides or {}))
-        blank_tactile_images(probe, list(blank_tactile))  # unknown links fail here, before any worker starts
-        probe.close()
         blank_tactile = list(blank_tactile)
+        probe = make(task, **(env_overrides or {}))
+        blank_tactile_images(probe, blank_tactile)
+        probe.close()
     warnings = check_checkpoint(policy_path, task, env_overrides)
     path = resolve_checkpoint(policy_path)
     config = json.loads((path / "config.json").read_text())
