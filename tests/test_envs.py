@@ -135,6 +135,53 @@ def test_gymnasium_check_env_passes(env):
     assert not other, other
 
 
+def test_every_geom_is_where_its_model_puts_it(env):
+    """After reset (which may move geoms per episode by writing ``model.geom_pos``/``geom_quat``), each geom's
+    world pose in MuJoCo's data is its body's pose composed with the model's geom offset. A geom that MuJoCo's
+    compiler flagged as sharing its body's frame ignores a later geom_pos: card_slide's target marker sat at the
+    deck's centre, inside the deck, in every dataset before session 11."""
+    import mujoco
+
+    for seed in (0, 1):
+        env.reset(seed=seed)
+        m, d = env.model, env.data
+        for g in range(m.ngeom):
+            b = m.geom_bodyid[g]
+            R_body = d.xmat[b].reshape(3, 3)
+            R_geom = np.zeros(9)
+            mujoco.mju_quat2Mat(R_geom, m.geom_quat[g])
+            where = f"{env.name} seed {seed}: geom {m.geom(g).name or g}"
+            np.testing.assert_allclose(d.geom_xpos[g], d.xpos[b] + R_body @ m.geom_pos[g], atol=1e-9, err_msg=where)
+            np.testing.assert_allclose(d.geom_xmat[g].reshape(3, 3), R_body @ R_geom.reshape(3, 3), atol=1e-9,
+                                       err_msg=where)  # fmt: skip
+
+
+def test_card_target_marker_is_at_the_target_corner_and_in_view():
+    """The green marker lies (1 mm under the card) where the card's far corner comes to rest at the target fan
+    angle: the reference is MuJoCo's own card geom with the hinge turned to the target. The head camera sees it
+    at the policy's 64 x 64."""
+    import mujoco
+
+    env = make("card_slide")
+    m = env.model
+    marker, card = m.geom("target_marker").id, m.geom("card_geom").id
+    hx, hy, hz = m.geom_size[card]
+    for seed in (1_000_000, 1_000_001, 1_000_002, 1_000_003):
+        obs, _ = env.reset(seed=seed)
+        head = obs["observation.images.head"].astype(int)  # (64, 64, 3)
+        green = (head[..., 1] > 150) & (head[..., 0] < 100) & (head[..., 2] < 100)
+        assert green.sum() >= 2, (seed, int(green.sum()))
+        d = mujoco.MjData(m)
+        d.qpos[:], d.mocap_pos[:], d.mocap_quat[:] = env.data.qpos, env.data.mocap_pos, env.data.mocap_quat
+        d.qpos[m.jnt_qposadr[m.joint("card_hinge").id]] = env.fan_target_rad
+        mujoco.mj_forward(m, d)
+        R_card = d.geom_xmat[card].reshape(3, 3)
+        far_corner_bottom = d.geom_xpos[card] + R_card @ np.array([hx, -hy, -hz])
+        deck_normal = d.xmat[m.body("deck").id].reshape(3, 3)[:, 2]
+        np.testing.assert_allclose(env.data.geom_xpos[marker], far_corner_bottom - 0.001 * deck_normal, atol=1e-6)
+    env.close()
+
+
 @pytest.mark.parametrize("task", TASKS)
 def test_expert_succeeds(task):
     env = make(task, cameras=())

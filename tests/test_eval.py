@@ -128,6 +128,14 @@ def test_bad_checkpoints_and_arguments_get_one_clear_error(act_checkpoint, tmp_p
     # Trained on usb_insert's dataset, evaluated on card_slide (the same observation keys): a warning.
     (warning,) = check_checkpoint(good, "card_slide")
     assert f"trained on a dataset of 'usb_insert' ({data})" in warning and "evaluated on 'card_slide'" in warning
+    # A scene whose images changed since the dataset was recorded (its revision raised): a warning.
+    from sata.envs.usb_insert import UsbInsertEnv
+
+    assert json.loads((data / "meta" / "sata.json").read_text())["env"]["scene_revision"] == 1
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(UsbInsertEnv, "scene_revision", 2)
+        (warning,) = check_checkpoint(good, "usb_insert")
+    assert f"({data}) was recorded in usb_insert's scene revision 1, evaluated in revision 2" in warning
     with pytest.raises(FileNotFoundError, match="no LeRobot policy checkpoint"):
         check_checkpoint(tmp_path / "nothing_here", "usb_insert")
     with pytest.raises(ValueError, match="episodes must be >= 1, got 0"):

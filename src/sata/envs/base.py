@@ -144,6 +144,10 @@ class SataEnv(gym.Env):
     # grasped_body, if any, in the one hand.
     held_bodies: tuple[tuple[str, str | None], ...] | None = None
     privileged_dim = 0  # length of privileged_state()
+    # Raised whenever a change alters what the task's observations show for the same seed and config (a fixed
+    # rendering defect, a moved prop): recorded in every dataset's metadata, so that a policy trained on images
+    # of an older scene is flagged when it is evaluated on the new one (sata eval warns).
+    scene_revision = 1
     drop_m = 0.01  # a held body that moves this far in the hand (or touches the floor) has been dropped
 
     def __init__(self, config: TaskConfig | None = None, render_mode: str | None = "rgb_array", **overrides):
@@ -466,5 +470,6 @@ class SataEnv(gym.Env):
             "tactile_links": {tactile_key(link): link for link in self.sensor_links},
             "camera_keys": [f"observation.images.{c}" for c in self.config.cameras],
             "fps": self.fps,
+            "scene_revision": self.scene_revision,
             "task_config": json.loads(json.dumps(self.config.to_dict(), default=list)),
         }

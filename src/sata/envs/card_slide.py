@@ -112,6 +112,7 @@ class CardSlideEnv(SataEnv):
     name = "card_slide"
     task_description = "Slide the top card of the deck with the thumb to fan it to the target angle, pressing lightly."
     config_class = CardSlideConfig
+    scene_revision = 2  # 2: the target marker drawn where it belongs (1: inside the deck, invisible)
 
     def add_objects(self, spec: mujoco.MjSpec) -> None:
         c = self.config  # set before the robot's spec is built
@@ -167,6 +168,11 @@ class CardSlideEnv(SataEnv):
         self._hinge_q = m.jnt_qposadr[m.joint("card_hinge").id]
         self._hinge_v = m.jnt_dofadr[m.joint("card_hinge").id]
         self._marker = m.geom("target_marker").id
+        # The marker is moved per episode (reset_task writes its geom_pos). MuJoCo's compiler flags a geom
+        # created at its body's origin as "same frame" (geom_sameframe = mjSAMEFRAME_BODY) and its kinematics
+        # then copies the body's pose, ignoring geom_pos: the marker stayed at the deck's centre, inside the
+        # deck, invisible to every camera (every dataset recorded before session 11). Clear the flag.
+        m.geom_sameframe[self._marker] = mujoco.mjtSameFrame.mjSAMEFRAME_NONE
         self.q_hand_closed = hand_q(CARD_POSE)
         # The pad in the palm with the thumb's servos at their targets (undeflected): the tool frame's belief.
         self.robot.reset(self.q_hand_closed)

@@ -98,6 +98,12 @@ def check_checkpoint(path: str | Path, task: str, env_overrides: dict | None = N
         else:
             recorded = meta.get("env", {})
             recorded = recorded.get("task_config", {}) if isinstance(recorded, dict) else {}
+            revision = meta.get("env", {}).get("scene_revision", 1) if isinstance(meta.get("env"), dict) else 1
+            if revision != env.scene_revision:
+                warnings.append(
+                    f"the training dataset ({root}) was recorded in {task}'s scene revision {revision}, "
+                    f"evaluated in revision {env.scene_revision}: its images differ (docs/envs.md)"
+                )
             camera = getattr(env.config, "head_camera", None)
             if camera is not None and recorded.get("head_camera", "palm") != camera:
                 warnings.append(f"the training dataset ({root}) was recorded with head_camera="
