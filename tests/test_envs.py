@@ -207,6 +207,12 @@ def test_expert_succeeds(task):
             end = env.end_state()
             assert touched and not end["thumb_on_card"]
             assert abs(end["fan_error_deg"]) <= end["fan_tol_deg"] == env.config.fan_tol_deg
+            # The pad lifts off above the press point it dragged by (74, -31.5) mm in the card frame, nothing else
+            # touching: the reference is the expert's own target, PRESS_IN_CARD_M.
+            from sata.envs.card_slide import PRESS_IN_CARD_M
+
+            assert end["pad_in_card_mm"] == pytest.approx([1000 * v for v in PRESS_IN_CARD_M], abs=2.0)
+            assert not end["other_finger_on_card"] and not end["hand_on_obstacle"]
         assert 0 < info["completion_time_s"] <= env.config.episode_s
         # Graded progress: 0 at reset, never decreasing, 1 at success.
         assert progress[0] == 0.0 and progress[-1] == 1.0

@@ -286,10 +286,16 @@ class CardSlideEnv(SataEnv):
 
     def end_state(self) -> dict:
         """The card's fan angle against the target (deg; positive: past it), and whether the thumb still touches
-        the card: a timeout at full progress is either held at the target (touching) or left out of tolerance."""
-        _, thumb, _, _ = self._contacts()
+        the card: a timeout at full progress is either held at the target (touching) or left out of tolerance;
+        and where the pad is on the card and what else touches (what a ``scattered`` end was)."""
+        _, thumb, other, obstacle = self._contacts()
+        p = self.pad_in_card()
         return {"fan_error_deg": math.degrees(self.fan_angle() - self.fan_target_rad),
-                "fan_tol_deg": self.config.fan_tol_deg, "thumb_on_card": bool(thumb)}  # fmt: skip
+                "fan_tol_deg": self.config.fan_tol_deg, "thumb_on_card": bool(thumb),
+                # What a `scattered` end was: the pad centre in the card frame (mm; on the card for x in [0, 88],
+                # y in [-63, 0]), another finger on the card, a hand geom on the deck, table or floor.
+                "pad_in_card_mm": [round(1000 * float(p[0]), 2), round(1000 * float(p[1]), 2)],
+                "other_finger_on_card": bool(other), "hand_on_obstacle": bool(obstacle)}  # fmt: skip
 
     def task_state(self) -> dict:
         return {**self.deck_params, "T_world_deck": self.T_world_deck.tolist(),
