@@ -193,6 +193,7 @@ def test_expert_succeeds(task):
         if task == "card_slide":  # at reset the card lies flat and nothing touches it: the whole target to go
             start = env.end_state()
             assert not start["thumb_on_card"]
+            assert start["first_touch_in_card_mm"] is None
             assert start["fan_error_deg"] == pytest.approx(-math.degrees(env.fan_target_rad), abs=0.5)
         while not done:
             obs, _, term, trunc, info = env.step(expert.act(obs))
@@ -212,6 +213,8 @@ def test_expert_succeeds(task):
             from sata.envs.card_slide import PRESS_IN_CARD_M
 
             assert end["pad_in_card_mm"] == pytest.approx([1000 * v for v in PRESS_IN_CARD_M], abs=2.0)
+            # It landed there too (the privileged expert descends along the card's normal onto the press point).
+            assert end["first_touch_in_card_mm"] == pytest.approx([1000 * v for v in PRESS_IN_CARD_M], abs=2.0)
             assert not end["other_finger_on_card"] and not end["hand_on_obstacle"]
         assert 0 < info["completion_time_s"] <= env.config.episode_s
         # Graded progress: 0 at reset, never decreasing, 1 at success.

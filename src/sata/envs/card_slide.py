@@ -232,6 +232,7 @@ class CardSlideEnv(SataEnv):
         self.set_robot_q(q)
         self.normal_force_n = 0.0
         self._touched = False
+        self._first_touch_in_card_m: np.ndarray | None = None  # the pad centre in the card frame at first touch
 
     def pad_on_card(self, T_world_deck: np.ndarray, angle: float, height_m: float) -> np.ndarray:
         """(4, 4) pad pose at the press point of the card fanned by ``angle``, ``height_m`` above its surface."""
@@ -272,6 +273,8 @@ class CardSlideEnv(SataEnv):
         self._touched |= thumb
         angle = self.fan_angle()
         p = self.pad_in_card()
+        if thumb and self._first_touch_in_card_m is None:
+            self._first_touch_in_card_m = p
         off_card = not (0 <= p[0] <= 2 * CARD_HALF_M[0] and -2 * CARD_HALF_M[1] <= p[1] <= 0)
         failure = None
         if force > c.bend_force_n:
@@ -295,6 +298,9 @@ class CardSlideEnv(SataEnv):
                 # What a `scattered` end was: the pad centre in the card frame (mm; on the card for x in [0, 88],
                 # y in [-63, 0]), another finger on the card, a hand geom on the deck, table or floor.
                 "pad_in_card_mm": [round(1000 * float(p[0]), 2), round(1000 * float(p[1]), 2)],
+                # Where the pad first touched the card (the approach's landing; the press point is (74, -31.5)).
+                "first_touch_in_card_mm": None if (f := self._first_touch_in_card_m) is None else
+                [round(1000 * float(f[0]), 2), round(1000 * float(f[1]), 2)],
                 "other_finger_on_card": bool(other), "hand_on_obstacle": bool(obstacle)}  # fmt: skip
 
     def task_state(self) -> dict:
