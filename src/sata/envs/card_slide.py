@@ -409,9 +409,10 @@ class ObservedCardExpert(CardExpert):
     (and of its own past commands), so a policy can imitate them.
 
     It believes the deck at its nominal height with no tilt (its position and yaw as the cameras give them, as
-    the blind expert does), reads the fan angle (the card is in the wrist camera's view) and the target (the green
-    marker beside the deck), and finds the card's true surface by touch: it hovers ``hover_m`` above the believed
-    surface (more than the largest height error), descends until the thumb's pad reports contact (the largest
+    the blind expert does), reads the fan angle and the target (the card and the green marker beside the deck are
+    in the head camera's view; the wrist camera sees the card, not the marker), and finds the card's true
+    surface by touch: it hovers ``hover_m`` above the believed surface (more than the largest height error),
+    descends until the thumb's pad reports contact (the largest
     depth of its tactile image above ``contact_mm``), then servoes its press height so that the normal force it
     feels stays at ``force_target_n`` (about what the privileged expert's 3 mm press gives). The force is read
     from proprioception: the thumb's CMC flexion deflects from its servo target under load
