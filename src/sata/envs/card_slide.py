@@ -292,15 +292,17 @@ class CardSlideEnv(SataEnv):
         the card: a timeout at full progress is either held at the target (touching) or left out of tolerance;
         and where the pad is on the card and what else touches (what a ``scattered`` end was)."""
         _, thumb, other, obstacle = self._contacts()
-        p = self.pad_in_card()
+
+        def mm(p: np.ndarray | None) -> list[float] | None:  # a pad position in the card frame, (x, y) in mm
+            return None if p is None else [round(1000 * float(p[0]), 2), round(1000 * float(p[1]), 2)]
+
         return {"fan_error_deg": math.degrees(self.fan_angle() - self.fan_target_rad),
                 "fan_tol_deg": self.config.fan_tol_deg, "thumb_on_card": bool(thumb),
                 # What a `scattered` end was: the pad centre in the card frame (mm; on the card for x in [0, 88],
                 # y in [-63, 0]), another finger on the card, a hand geom on the deck, table or floor.
-                "pad_in_card_mm": [round(1000 * float(p[0]), 2), round(1000 * float(p[1]), 2)],
+                "pad_in_card_mm": mm(self.pad_in_card()),
                 # Where the pad first touched the card (the approach's landing; the press point is (74, -31.5)).
-                "first_touch_in_card_mm": None if (f := self._first_touch_in_card_m) is None else
-                [round(1000 * float(f[0]), 2), round(1000 * float(f[1]), 2)],
+                "first_touch_in_card_mm": mm(self._first_touch_in_card_m),
                 "other_finger_on_card": bool(other), "hand_on_obstacle": bool(obstacle)}  # fmt: skip
 
     def task_state(self) -> dict:
@@ -412,9 +414,9 @@ class ObservedCardExpert(CardExpert):
     the blind expert does), reads the fan angle and the target (the card and the green marker beside the deck are
     in the head camera's view; the wrist camera sees the card, not the marker), and finds the card's true
     surface by touch: it hovers ``hover_m`` above the believed surface (more than the largest height error),
-    descends until the thumb's pad reports contact (the largest
-    depth of its tactile image above ``contact_mm``), then servoes its press height so that the normal force it
-    feels stays at ``force_target_n`` (about what the privileged expert's 3 mm press gives). The force is read
+    descends until the thumb's pad reports contact (the largest depth of its tactile image above
+    ``contact_mm``), then servoes its press height so that the normal force it feels stays at
+    ``force_target_n`` (about what the privileged expert's 3 mm press gives). The force is read
     from proprioception: the thumb's CMC flexion deflects from its servo target under load
     (``observation.state``), ``force_per_rad`` N per rad (fitted on privileged episodes: 1 N at 0.025 rad;
     the tactile depth saturates near 0.9 mm and cannot tell 1 N from 2 N). The tilt is never estimated; the

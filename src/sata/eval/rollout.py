@@ -96,9 +96,9 @@ def check_checkpoint(path: str | Path, task: str, env_overrides: dict | None = N
                 f"the checkpoint was trained on a dataset of {meta['task']!r} ({root}), evaluated on {task!r}"
             )
         else:
-            recorded = meta.get("env", {})
-            recorded = recorded.get("task_config", {}) if isinstance(recorded, dict) else {}
-            revision = meta.get("env", {}).get("scene_revision", 1) if isinstance(meta.get("env"), dict) else 1
+            env_meta = meta.get("env") if isinstance(meta.get("env"), dict) else {}
+            recorded = env_meta.get("task_config", {})
+            revision = env_meta.get("scene_revision", 1)  # datasets recorded before the field: revision 1
             if revision != env.scene_revision:
                 warnings.append(
                     f"the training dataset ({root}) was recorded in {task}'s scene revision {revision}, "
