@@ -35,8 +35,9 @@ def target_deg(seed: int) -> float:
 
 print(f"{'group':60s} {'n':>3s} {'slope':>6s} {'95% CI':>15s} {'r':>5s} {'resid std deg':>13s}")
 for group in sys.argv[1:]:
+    paths = group.split(",")
     t, a = [], []  # target and final fan angle (deg) per episode
-    for path in group.split(","):
+    for path in paths:
         for e in json.loads(Path(path).read_text())["episode_records"]:
             if "end_state" not in e:
                 sys.exit(f"{path}: episode {e.get('seed')} has no end_state (recorded before session 10)")
@@ -46,7 +47,6 @@ for group in sys.argv[1:]:
                 t.append(tt)
                 a.append(final)
     t, a = np.array(t), np.array(a)
-    paths = group.split(",")
     label = f"{Path(paths[0]).parent.name}/{Path(paths[0]).stem}" + (f" +{len(paths) - 1}" if len(paths) > 1 else "")
     if len(t) < 3:
         print(f"{label[-60:]:60s} {len(t):3d} (too few episodes)")
