@@ -177,6 +177,22 @@ def test_collect_refuses_a_negative_hold_after_success(tmp_path, capsys):
     assert not (tmp_path / "d").exists()
 
 
+def test_env_overrides_of_collect_and_eval_are_checked_before_any_work(tmp_path, capsys):
+    """``--env KEY=VALUE`` names a field of the task's config: a misspelt one is one line that lists the
+    fields, before a folder is created or a checkpoint is read; the fields with their own flags say which."""
+    out = tmp_path / "d"
+    assert main(["collect", "--task", "card_slide", "--episodes", "1", "--out", str(out),
+                 "--env", "fan_offst_deg=0"]) == 2  # fmt: skip
+    err = capsys.readouterr().err
+    assert "--env fan_offst_deg=0: unknown CardSlideConfig fields ['fan_offst_deg']" in err and "fan_offset_deg" in err
+    assert not out.exists()
+    assert main(["collect", "--task", "card_slide", "--episodes", "1", "--out", str(out),
+                 "--env", "privileged_state=true"]) == 2  # fmt: skip
+    assert "--env privileged_state: use --privileged-state" in capsys.readouterr().err
+    assert main(["eval", "--policy", "nowhere", "--task", "card_slide", "--env", "fan_tol=3"]) == 2
+    assert "unknown CardSlideConfig fields ['fan_tol']" in capsys.readouterr().err
+
+
 def test_arguments_no_run_can_use_are_refused_in_one_line(tmp_path, capsys):
     from sata.envs import make
 

@@ -136,6 +136,12 @@ def test_bad_checkpoints_and_arguments_get_one_clear_error(act_checkpoint, tmp_p
         mp.setattr(UsbInsertEnv, "scene_revision", 2)
         (warning,) = check_checkpoint(good, "usb_insert")
     assert f"({data}) was recorded in usb_insert's scene revision 1, evaluated in revision 2" in warning
+    # Evaluated with another value of a task field than the dataset recorded (a wider port offset): a warning
+    # that names both values and the flag that evaluates where it was trained; the time limit may differ freely.
+    (warning,) = check_checkpoint(good, "usb_insert", {"port_offset_m": 0.02})
+    assert f"({data}) was recorded with port_offset_m=0.01, evaluated with port_offset_m=0.02" in warning
+    assert "`sata eval --env port_offset_m=0.01`" in warning
+    assert check_checkpoint(good, "usb_insert", {"episode_s": 3.0, "port_offset_m": 0.01}) == []
     with pytest.raises(FileNotFoundError, match="no LeRobot policy checkpoint"):
         check_checkpoint(tmp_path / "nothing_here", "usb_insert")
     with pytest.raises(ValueError, match="episodes must be >= 1, got 0"):

@@ -333,6 +333,9 @@ def _eval_arguments(p: argparse.ArgumentParser) -> None:
         metavar="M",
         help="query every step and average overlapping chunks with weights exp(-M i) (ACT: 0.01)",
     )
+    p.add_argument("--env", type=_env_override, action="append", default=[], metavar="KEY=VALUE",
+                   help="a field of the task's config at evaluation, e.g. fan_offset_deg=0; warned about where the "
+                   "training dataset recorded another value (repeatable)")  # fmt: skip
     p.add_argument("--blank-tactile", nargs="*", metavar="LINK",
                    help="sensor ablation: give the policy these pads' no-contact reading every step (no LINK: "
                         "every pad), to measure what touch contributes in closed loop")  # fmt: skip
@@ -348,6 +351,10 @@ def _run_eval(args: argparse.Namespace) -> int:
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    error = _check_env_overrides(args.task, dict(args.env))
+    if error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
     from sata.eval.progress import progress_path_for
 
     # With --json, finished episodes are kept beside it until it is written: an interrupted run resumes.
@@ -356,7 +363,8 @@ def _run_eval(args: argparse.Namespace) -> int:
         result = evaluate(args.policy, args.task, args.episodes, workers=args.workers, seed_start=args.seed_start,
                           video_dir=args.video, n_videos=args.videos, device=args.device, inference=inference,
                           seed_range="collection" if args.collection_seeds else "evaluation",
-                          progress_path=progress, blank_tactile=args.blank_tactile)  # fmt: skip
+                          progress_path=progress, blank_tactile=args.blank_tactile,
+                          env_overrides=dict(args.env) or None)  # fmt: skip
     except (FileNotFoundError, ValueError) as e:  # a bad checkpoint or argument: one line, no traceback
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -398,6 +406,19 @@ def _report_unknown_task(task: str) -> bool:
     return error is not None
 
 
+def _check_env_overrides(task: str, overrides: dict) -> str | None:
+    """None where ``--env`` names fields of ``task``'s config that build an environment, else the error line."""
+    if not overrides:
+        return None
+    from sata.envs import make
+
+    try:
+        make(task, **overrides).close()
+    except (TypeError, ValueError) as e:  # an unknown field lists the known ones
+        return f"--env {' '.join(f'{k}={v}' for k, v in overrides.items())}: {e}"
+    return None
+
+
 def _collect_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--task", required=True, help="task name (see sata.envs.TASKS)")
     p.add_argument("--episodes", type=int, required=True, help="number of successful episodes to record")
@@ -418,6 +439,9 @@ def _collect_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--hold-after-success", type=float, default=0.0, metavar="S",
                    help="keep recording S seconds after each success (what the expert does after reaching the goal; "
                    "the outcome is fixed at success). Default 0: episodes end at success")  # fmt: skip
+    p.add_argument("--env", type=_env_override, action="append", default=[], metavar="KEY=VALUE",
+                   help="a field of the task's config, e.g. fan_offset_deg=0 (card_slide's target fixed); recorded "
+                   "in meta/sata.json, where `sata eval` reads it back (repeatable)")  # fmt: skip
     p.add_argument("--camera-video", action="store_true", help="store camera images as mp4 (tactile stays PNG)")
     p.add_argument("--repo-id", help="LeRobot repo id (default: local/sata_<task>)")
     p.add_argument("--commit-every", type=int, default=1, help="episodes per LeRobot writer session (default: 1)")
@@ -442,7 +466,16 @@ def _run_collect(args: argparse.Namespace) -> int:
     if args.episodes < 1:  # a dataset of no episodes is one LeRobot cannot open
         print(f"error: --episodes {args.episodes}: expected at least 1 episode to record", file=sys.stderr)
         return 2
-    overrides = {"privileged_state": True} if args.privileged_state else {}
+    overrides = dict(args.env)
+    error = _check_env_overrides(args.task, overrides)
+    for key, flag in (("privileged_state", "--privileged-state"), ("hold_after_success_s", "--hold-after-success")):
+        if error is None and key in overrides:
+            error = f"--env {key}: use {flag}"
+    if error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    if args.privileged_state:
+        overrides["privileged_state"] = True
     if args.hold_after_success:
         overrides["hold_after_success_s"] = args.hold_after_success
     try:
