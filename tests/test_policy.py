@@ -276,6 +276,55 @@ def test_environment_state_dims_reads_only_those_entries():
         make_policy("vision_only", use_environment_state=True, environment_state_dims=[0, E])
 
 
+def test_auxiliary_state_loss_trains_on_the_privileged_state_and_acts_without_it():
+    """``aux_state_weight``: the training loss adds weight x mean |prediction - normalised environment state| over
+    ``aux_state_dims`` (and nothing else changes); its gradient trains the encoder's features; at inference the
+    policy needs no environment state and ignores it."""
+    from policy_fixtures import E, features
+
+    dims = [9, 10]  # card_slide: the target and the card's fan angle
+    policy = make_policy("sata", aux_state_weight=0.5, aux_state_dims=dims)
+    batch = make_batch(policy.config, B=4, seed=3)
+    policy.train()
+    torch.manual_seed(0)
+    loss, info = policy(batch)
+    pred = policy.model.aux_state_pred  # (B, 2)
+    assert pred.shape == (4, 2)
+    by_hand = (pred - batch[ENV_STATE][:, dims]).abs().mean()
+    torch.testing.assert_close(torch.tensor(info["aux_state_loss"]), by_hand.detach(), rtol=1e-6, atol=1e-7)
+    torch.testing.assert_close(loss, info["l1_loss"] + policy.config.kl_weight * info["kld_loss"] + 0.5 * by_hand,
+                               rtol=1e-5, atol=1e-6)  # fmt: skip
+    other = batch[ENV_STATE].clone()
+    other[:, :9] += 1.0  # entries the loss does not read
+    torch.manual_seed(0)
+    assert policy({**batch, ENV_STATE: other})[0].item() == loss.item()
+    # Its gradient reaches the encoder: a few steps on one batch fit the two entries.
+    opt = torch.optim.Adam(policy.parameters(), lr=1e-3)
+    first = info["aux_state_loss"]
+    for _ in range(40):
+        loss, info = policy(batch)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    assert info["aux_state_loss"] < 0.3 * first
+    # Inference: no environment state needed, and none read.
+    policy.eval()
+    obs = observation(batch)
+    chunk = policy.predict_action_chunk(obs)
+    torch.testing.assert_close(policy.predict_action_chunk({k: v for k, v in obs.items() if k != ENV_STATE}), chunk,
+                               rtol=0, atol=0)  # fmt: skip
+    assert policy.model.aux_state_pred is None
+    # Off by default (LeRobot ACT's loss, no head); bad settings name what was expected.
+    assert not hasattr(make_policy("sata").model, "aux_state_head")
+    with pytest.raises(SataConfigError, match=r"aux_state_weight=-1\.0: expected >= 0"):
+        make_config("sata", aux_state_weight=-1.0)
+    with pytest.raises(ValueError, match=rf"aux_state_dims \[{E}\]: expected distinct indices"):
+        make_policy("sata", aux_state_weight=1.0, aux_state_dims=[E])
+    inputs = {k: v for k, v in features().items() if k != ENV_STATE}
+    with pytest.raises(ValueError, match="--privileged-state"):
+        SataPolicy(make_config("sata", aux_state_weight=1.0, input_features=inputs))
+
+
 def test_privileged_rung_without_environment_state_says_how_to_record_it():
     from policy_fixtures import features
 

@@ -139,6 +139,13 @@ class SataConfig(PreTrainedConfig):
     # part of the privileged state a policy needs (card_slide: 0-8 the deck's pose9, 9 the target fan angle,
     # 10 the card's fan angle, 11-38 the 28 joint velocities; docs/envs.md).
     environment_state_dims: list[int] | None = None
+    # Training only: the weight of an auxiliary loss that predicts observation.environment_state (normalised, the
+    # entries aux_state_dims, None: all) from the encoder's output, averaged over its tokens, with a small MLP:
+    # the privileged state as a training signal, never as an input (the policy does not read it at inference,
+    # so evaluation needs no privileged state). 0: off, LeRobot ACT's loss. Needs a dataset recorded with
+    # `sata collect --privileged-state`.
+    aux_state_weight: float = 0.0
+    aux_state_dims: list[int] | None = None
 
     # ---- the representation (None: from the method preset)
     tactile_mode: str | None = None  # "none" | "tokens"
@@ -302,6 +309,8 @@ class SataConfig(PreTrainedConfig):
             raise ValueError("temporal ensembling queries the policy every step: set n_action_steps=1")
         if not self.normalization_std_floor > 0:
             raise ValueError(f"normalization_std_floor={self.normalization_std_floor}: expected a positive number")
+        if not self.aux_state_weight >= 0:
+            raise ValueError(f"aux_state_weight={self.aux_state_weight}: expected >= 0 (0: no auxiliary loss)")
         if self.n_obs_steps != 1:
             raise ValueError(f"n_obs_steps={self.n_obs_steps}: only the current observation is supported")
 
@@ -347,6 +356,17 @@ class SataConfig(PreTrainedConfig):
             dims = list(self.environment_state_dims)
             if not dims or any(not 0 <= d < width for d in dims) or len(set(dims)) != len(dims):
                 raise ValueError(f"environment_state_dims {dims}: expected distinct indices in [0, {width}) of "
+                                 f"'observation.environment_state' (width {width})")  # fmt: skip
+        if self.aux_state_weight and self.env_state_feature is None:
+            raise ValueError(
+                f"aux_state_weight={self.aux_state_weight} predicts 'observation.environment_state' (record it with "
+                f"`sata collect --privileged-state`); the inputs are: {sorted(self.input_features)}"
+            )
+        if self.aux_state_dims is not None and self.env_state_feature is not None:
+            width = self.env_state_feature.shape[0]
+            dims = list(self.aux_state_dims)
+            if not dims or any(not 0 <= d < width for d in dims) or len(set(dims)) != len(dims):
+                raise ValueError(f"aux_state_dims {dims}: expected distinct indices in [0, {width}) of "
                                  f"'observation.environment_state' (width {width})")  # fmt: skip
         if self.use_environment_state and self.env_state_feature is None:
             raise ValueError(

@@ -275,6 +275,11 @@ class SataModel(nn.Module):
             self.register_buffer("env_state_dims", torch.tensor(dims, dtype=torch.long), persistent=False)
             self.env_state_proj = nn.Linear(len(dims), D)
         self.token_pos_1d = nn.Embedding(3 if self.use_env_state else 2, D)  # latent, state[, environment state]
+        self.aux_state_pred: Tensor | None = None  # (B, len(aux dims)), set by each training forward
+        if config.aux_state_weight:  # training only: the privileged state predicted from the encoder's output
+            dims = config.aux_state_dims or list(range(config.env_state_feature.shape[0]))
+            self.register_buffer("aux_state_dims", torch.tensor(dims, dtype=torch.long), persistent=False)
+            self.aux_state_head = nn.Sequential(nn.Linear(D, D), nn.ReLU(), nn.Linear(D, len(dims)))
 
         self.channels_last = use_channels_last(config)
         if self.channels_last:  # the convolutions' weights in oneDNN's preferred layout (values unchanged)
@@ -443,6 +448,9 @@ class SataModel(nn.Module):
         pos_embed = torch.cat(pos, dim=0)  # (L, 1, D)
 
         memory = self.encoder(x, pos_embed=pos_embed)  # (L, B, D)
+        self.aux_state_pred = None
+        if cfg.aux_state_weight and self.training:
+            self.aux_state_pred = self.aux_state_head(memory.mean(dim=0)).float()  # (B, len(aux dims))
         queries = torch.zeros(cfg.chunk_size, B, cfg.dim_model, dtype=x.dtype, device=x.device)
         out = self.decoder(
             queries, memory, encoder_pos_embed=pos_embed, decoder_pos_embed=self.decoder_pos_embed.weight.unsqueeze(1)
@@ -549,7 +557,8 @@ class SataPolicy(PreTrainedPolicy):
 
     def _check(self, batch: dict[str, Tensor], training: bool) -> None:
         required = [OBS_STATE, *self.model.camera_keys, *self.model.tactile_keys]
-        required += ([OBS_ENV_STATE] if self.model.use_env_state else []) + ([ACTION] if training else [])
+        reads_env = self.model.use_env_state or (training and bool(self.config.aux_state_weight))
+        required += ([OBS_ENV_STATE] if reads_env else []) + ([ACTION] if training else [])
         missing = [k for k in required if k not in batch]
         if missing:
             raise KeyError(f"batch lacks {missing}; it has: {sorted(batch)}")
@@ -612,4 +621,9 @@ class SataPolicy(PreTrainedPolicy):
             kld = (-0.5 * (1 + log_var - mu.pow(2) - log_var.exp())).sum(-1).mean()
             info["kld_loss"] = kld.item()
             loss = l1 + self.config.kl_weight * kld
+        if self.model.aux_state_pred is not None:  # the privileged state as a training signal (normalised units)
+            target = batch[OBS_ENV_STATE].index_select(-1, self.model.aux_state_dims).float()  # (B, len(dims))
+            aux = F.l1_loss(self.model.aux_state_pred, target)
+            info["aux_state_loss"] = aux.item()
+            loss = loss + self.config.aux_state_weight * aux
         return loss, info
