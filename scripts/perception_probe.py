@@ -11,7 +11,8 @@ know of the angle from one frame, a bound for the finish of the drag.
     python scripts/perception_probe.py DATASET_ROOT OUT.json [EPOCHS [fan|target]]
 
 ``target`` probes the episode's target angle (``environment_state[9]``) instead: can the inputs tell where
-the drag should end (the green marker of scene revision 2)?
+the drag should end (the green marker of scene revision 2)? Its "near" columns count only the frames before the
+card has moved (fan angle below 1 deg), since a card fanned to its target shows the target by itself.
 
 Prints a table and writes OUT.json (atomically). One thread; about 2 minutes per probe on this machine.
 """
@@ -40,7 +41,7 @@ def load(root: Path, index: int) -> dict[str, np.ndarray]:
     """Every frame's head and wrist images (N, 3, 64, 64) uint8, state (N, 28), the probed angle (N,) deg, episode."""
     cols = ["observation.images.head", "observation.images.wrist", "observation.state",
             "observation.environment_state", "episode_index"]  # fmt: skip
-    parts = {k: [] for k in ("head", "wrist", "state", "angle_deg", "episode")}
+    parts = {k: [] for k in ("head", "wrist", "state", "angle_deg", "fan_deg", "episode")}
     for f in sorted((root / "data").rglob("*.parquet")):
         t = pq.read_table(f, columns=cols)
         for key, col in (("head", cols[0]), ("wrist", cols[1])):
@@ -49,6 +50,7 @@ def load(root: Path, index: int) -> dict[str, np.ndarray]:
         parts["state"].append(np.stack(t.column(cols[2]).to_numpy(zero_copy_only=False)).astype(np.float32))
         env = np.stack(t.column(cols[3]).to_numpy(zero_copy_only=False))
         parts["angle_deg"].append(np.degrees(env[:, index]).astype(np.float32))
+        parts["fan_deg"].append(np.degrees(env[:, QUANTITY_INDEX["fan"]]).astype(np.float32))
         parts["episode"].append(t.column(cols[4]).to_numpy())
     return {k: np.concatenate(v) for k, v in parts.items()}
 
@@ -110,7 +112,8 @@ def run_probe(data, train, test, camera, pool, use_state, epochs, seed=0, quanti
                           for i in range(0, len(test), 512)])  # fmt: skip
     err = (pred - y[test]).numpy()
     truth = y[test].numpy()
-    near = (truth > 20) & (truth < 40) if quantity == "fan" else np.ones_like(truth, bool)  # the drag's finish
+    # The drag's finish (fan); for the target, the frames before the card moves (where only the marker shows it)
+    near = (truth > 20) & (truth < 40) if quantity == "fan" else data["fan_deg"][test.numpy()] < 1.0
     return {
         "input": camera or "state", "quantity": quantity, "camera_pool": pool if camera else None,
         "with_state": bool(use_state and camera),
@@ -137,15 +140,17 @@ def main() -> None:
     print(f"{root}: {len(data['angle_deg'])} frames, {len(episodes)} episodes ({len(held)} held out); {quantity} angle "
           f"{data['angle_deg'].min():.1f} to {data['angle_deg'].max():.1f} deg")  # fmt: skip
     probes = [("state", 0, True), ("head", 4, False), ("head", 0, False), ("wrist", 4, False), ("head", 4, True)]
+    if len(sys.argv) > 5:  # a subset, e.g. "head:4,head:0"
+        probes = [(c, int(k), c == "state") for c, k in (x.split(":") for x in sys.argv[5].split(","))]
     rows = []
     for camera, pool, use_state in probes:
         row = run_probe(data, train, test, None if camera == "state" else camera, pool, use_state, epochs,
                         quantity=quantity)  # fmt: skip
         rows.append(row)
         print(f"{row['input']:6s} pool={row['camera_pool']} state={row['with_state']}: held-out MAE "
-              f"{row['mae_deg']:.2f} deg (RMSE {row['rmse_deg']:.2f}); near the finish (fan: 20-40 deg; target: "
-              f"all): MAE {row['mae_near_finish_deg']:.2f}, {100 * row['within_2p5_deg_near_finish']:.0f} % within "
-              f"2.5 deg ({row['train_s']:.0f} s)", flush=True)  # fmt: skip
+              f"{row['mae_deg']:.2f} deg (RMSE {row['rmse_deg']:.2f}); near (fan: 20-40 deg; target: before "
+              f"the drag): MAE {row['mae_near_finish_deg']:.2f}, {100 * row['within_2p5_deg_near_finish']:.0f} % "
+              f"within 2.5 deg ({row['train_s']:.0f} s)", flush=True)  # fmt: skip
     atomic_write_json(out, {"dataset": str(root), "quantity": f"{quantity} angle (deg)", "epochs": epochs,
                             "held_out_episodes": len(held), "rows": rows})  # fmt: skip
     print(f"wrote {out}")
