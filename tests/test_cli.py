@@ -191,6 +191,16 @@ def test_env_overrides_of_collect_and_eval_are_checked_before_any_work(tmp_path,
     assert "--env privileged_state: use --privileged-state" in capsys.readouterr().err
     assert main(["eval", "--policy", "nowhere", "--task", "card_slide", "--env", "fan_tol=3"]) == 2
     assert "unknown CardSlideConfig fields ['fan_tol']" in capsys.readouterr().err
+    # A valid field is recorded with the task's config, and a rerun with another value is refused (not mixed).
+    import json
+
+    assert main(["collect", "--task", "card_slide", "--episodes", "1", "--out", str(out), "--env", "fan_offset_deg=0",
+                 "--no-progress"]) == 0  # fmt: skip
+    meta = json.loads((out / "meta" / "sata.json").read_text())
+    assert meta["env"]["task_config"]["fan_offset_deg"] == 0 and len(meta["episodes"]) == 1
+    capsys.readouterr()
+    assert main(["collect", "--task", "card_slide", "--episodes", "2", "--out", str(out), "--no-progress"]) == 2
+    assert "task_config.fan_offset_deg (recorded 0, requested 8.0)" in capsys.readouterr().err
 
 
 def test_arguments_no_run_can_use_are_refused_in_one_line(tmp_path, capsys):

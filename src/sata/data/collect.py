@@ -319,7 +319,15 @@ def _check_same(root: Path, have: dict, want: dict) -> None:
         if have.get(key) != value:
             if isinstance(value, dict) and isinstance(have.get(key), dict):
                 sub = sorted(k for k in set(value) | set(have[key]) if value.get(k) != have[key].get(k))
-                diffs.append(f"{key} ({', '.join(sub)})")
+                fields = []
+                for k in sub:  # the task's config: name each field with both values (a resume with another --env)
+                    old, new = have[key].get(k), value.get(k)
+                    if isinstance(old, dict) and isinstance(new, dict) and k == "task_config":
+                        fields += [f"{k}.{f} (recorded {old.get(f)!r}, requested {new.get(f)!r})"
+                                   for f in sorted(set(old) | set(new)) if old.get(f) != new.get(f)]  # fmt: skip
+                    else:
+                        fields.append(k)
+                diffs.append(f"{key} ({', '.join(fields)})")
             else:
                 diffs.append(f"{key} (recorded {have.get(key)!r}, requested {value!r})")
     if diffs:
