@@ -351,23 +351,19 @@ class SataConfig(PreTrainedConfig):
             raise ValueError(
                 f"SaTA needs 'observation.state' (joint positions); the inputs are: {sorted(self.input_features)}"
             )
-        if self.environment_state_dims is not None and self.env_state_feature is not None:
-            width = self.env_state_feature.shape[0]
-            dims = list(self.environment_state_dims)
-            if not dims or any(not 0 <= d < width for d in dims) or len(set(dims)) != len(dims):
-                raise ValueError(f"environment_state_dims {dims}: expected distinct indices in [0, {width}) of "
-                                 f"'observation.environment_state' (width {width})")  # fmt: skip
+        for name in ("environment_state_dims", "aux_state_dims"):  # indices into observation.environment_state
+            dims = getattr(self, name)
+            if dims is not None and self.env_state_feature is not None:
+                width = self.env_state_feature.shape[0]
+                dims = list(dims)
+                if not dims or any(not 0 <= d < width for d in dims) or len(set(dims)) != len(dims):
+                    raise ValueError(f"{name} {dims}: expected distinct indices in [0, {width}) of "
+                                     f"'observation.environment_state' (width {width})")  # fmt: skip
         if self.aux_state_weight and self.env_state_feature is None:
             raise ValueError(
                 f"aux_state_weight={self.aux_state_weight} predicts 'observation.environment_state' (record it with "
                 f"`sata collect --privileged-state`); the inputs are: {sorted(self.input_features)}"
             )
-        if self.aux_state_dims is not None and self.env_state_feature is not None:
-            width = self.env_state_feature.shape[0]
-            dims = list(self.aux_state_dims)
-            if not dims or any(not 0 <= d < width for d in dims) or len(set(dims)) != len(dims):
-                raise ValueError(f"aux_state_dims {dims}: expected distinct indices in [0, {width}) of "
-                                 f"'observation.environment_state' (width {width})")  # fmt: skip
         if self.use_environment_state and self.env_state_feature is None:
             raise ValueError(
                 f"method {self.method!r} reads 'observation.environment_state' (record it with `sata collect "
