@@ -69,6 +69,10 @@ class TaskConfig:
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
 
+    def to_json_dict(self) -> dict[str, Any]:
+        """``to_dict`` as JSON gives it back (tuples as lists): the form ``meta/sata.json`` records."""
+        return json.loads(json.dumps(self.to_dict(), default=list))
+
 
 @dataclass(frozen=True)
 class WorkspaceCameraConfig(TaskConfig):
@@ -471,5 +475,5 @@ class SataEnv(gym.Env):
             "camera_keys": [f"observation.images.{c}" for c in self.config.cameras],
             "fps": self.fps,
             "scene_revision": self.scene_revision,
-            "task_config": json.loads(json.dumps(self.config.to_dict(), default=list)),
+            "task_config": self.config.to_json_dict(),
         }

@@ -108,11 +108,11 @@ def check_checkpoint(path: str | Path, task: str, env_overrides: dict | None = N
             if camera is not None and recorded.get("head_camera", "palm") != camera:
                 warnings.append(f"the training dataset ({root}) was recorded with head_camera="
                                 f"{recorded.get('head_camera', 'palm')!r}, evaluated with {camera!r}")  # fmt: skip
-            differ = config_differences(recorded, env.config.to_dict())
+            evaluated = env.config.to_json_dict()
+            differ = config_differences(recorded, evaluated)
             if differ:
-                evaluated = env.config.to_dict()
                 recorded_as = ", ".join(f"{k}={json.dumps(recorded[k])}" for k in differ)
-                evaluated_as = ", ".join(f"{k}={json.dumps(_jsonable(evaluated[k]))}" for k in differ)
+                evaluated_as = ", ".join(f"{k}={json.dumps(evaluated[k])}" for k in differ)
                 flags = " ".join(f"--env {k}={json.dumps(recorded[k])}" for k in differ)
                 warnings.append(f"the training dataset ({root}) was recorded with {recorded_as}, evaluated with "
                                 f"{evaluated_as}; `sata eval {flags}` evaluates where it was trained")
@@ -125,16 +125,13 @@ def check_checkpoint(path: str | Path, task: str, env_overrides: dict | None = N
 _EVAL_MAY_DIFFER = frozenset({"privileged_state", "hold_after_success_s", "episode_s", "head_camera"})
 
 
-def _jsonable(value: Any) -> Any:
-    return json.loads(json.dumps(value, default=list))
-
-
 def config_differences(recorded: dict, evaluated: dict) -> list[str]:
     """The top-level task-config fields recorded in a dataset's ``meta/sata.json`` (``task_config``) whose value
-    differs from the evaluation environment's config (e.g. ``fan_offset_deg`` 0 in training, 8 in evaluation),
-    skipping the fields an evaluation may change freely and fields the dataset does not record (older ones)."""
+    differs from the evaluation environment's (``TaskConfig.to_json_dict()``; e.g. ``fan_offset_deg`` 0 in
+    training, 8 in evaluation), skipping the fields an evaluation may change freely and fields the dataset does
+    not record (older ones)."""
     return [k for k, v in recorded.items()
-            if k in evaluated and k not in _EVAL_MAY_DIFFER and _jsonable(evaluated[k]) != v]  # fmt: skip
+            if k in evaluated and k not in _EVAL_MAY_DIFFER and evaluated[k] != v]  # fmt: skip
 
 
 INFERENCE_KEYS = ("n_action_steps", "temporal_ensemble_coeff")
