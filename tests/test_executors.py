@@ -91,11 +91,48 @@ def _trainings(out) -> list[int]:
     return pids
 
 
-@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
 def _published_steps(ckpts: Path) -> list[int]:
     return [int(p.name) for p in ckpts.iterdir() if p.name.isdigit()] if ckpts.is_dir() else []
 
 
+_WATCHER = """
+import sys, time
+from sata.experiments.executors import ray_cluster as rc
+driver = {"machine": rc._this_machine(), "pid": int(sys.argv[1]), "ticks": int(sys.argv[2])}
+rc._watch_driver(driver)
+print("watching", flush=True)
+time.sleep(60)
+"""
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+def test_a_task_ends_when_its_driver_is_gone():
+    """The watch a Ray task starts on the driver's machine: the worker exits (status 1) within a second of the
+    driver's death, and a driver it cannot see as itself (another start time: a reused pid, another pid
+    namespace) arms nothing."""
+    driver = subprocess.Popen(["sleep", "60"])
+    stat = Path(f"/proc/{driver.pid}/stat").read_text()
+    ticks = int(stat.rsplit(")", 1)[1].split()[19])  # proc(5): starttime, field 22
+    watched = subprocess.Popen([sys.executable, "-c", _WATCHER, str(driver.pid), str(ticks)],
+                               stdout=subprocess.PIPE, text=True)  # fmt: skip
+    unarmed = subprocess.Popen([sys.executable, "-c", _WATCHER, str(driver.pid), str(ticks + 1)],
+                               stdout=subprocess.PIPE, text=True)  # fmt: skip
+    try:
+        assert watched.stdout.readline() == "watching\n" and unarmed.stdout.readline() == "watching\n"
+        time.sleep(0.6)
+        assert watched.poll() is None  # the driver lives: the task goes on
+        driver.kill()  # not reaped yet: a zombie counts as gone
+        t0 = time.monotonic()
+        assert watched.wait(timeout=10) == 1
+        assert time.monotonic() - t0 < 2.0
+        assert unarmed.poll() is None
+    finally:
+        for proc in (driver, watched, unarmed):
+            if proc.poll() is None:
+                proc.kill()
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
 def test_killed_under_ray_resumes(local_benchmark, tmp_path):
     """SIGKILL to a Ray benchmark mid-training: no training is left running, and a rerun resumes the run from its
     last checkpoint and finishes it. The other run of the plan fails (its folder holds something else) without
@@ -129,8 +166,8 @@ def test_killed_under_ray_resumes(local_benchmark, tmp_path):
         time.sleep(0.5)
     assert _trainings(out) == []
     stopped_at = last_checkpoint(train)[1]
-    # A checkpoint every 33 steps. The training dies when Ray notices its driver is gone, which on a loaded
-    # machine took long enough for 24 steps to finish (CI: 24 < 24); 99 steps leave room for it.
+    # A checkpoint every 33 steps. The training dies when its worker sees the driver gone (polled every 0.25 s);
+    # before that watch, Ray's own notice took long enough on a loaded machine for all 99 steps to finish (CI).
     assert 33 <= stopped_at < 99 and not (rdir / "eval.json").exists()
 
     done = subprocess.run(args, capture_output=True, text=True, timeout=600)

@@ -22,6 +22,9 @@ from __future__ import annotations
 import contextlib
 import logging
 import math
+import os
+import socket
+import threading
 from pathlib import Path
 
 from sata.experiments.executors import Executor, Outcome, estimate_remaining
@@ -37,6 +40,58 @@ files), so Ray's default (30 % of memory) would only take memory from training."
 # ------------------------------------------------------------------------------------------------
 # the tasks (run in Ray's worker processes)
 
+DRIVER_POLL_S = 0.25
+"""How often a task on the driver's machine checks that the driver is alive."""
+
+
+def _start_ticks(pid: int) -> int | None:
+    """The start time of process ``pid`` (clock ticks since boot, /proc/<pid>/stat field 22), None if there is
+    none or it has exited (a zombie not yet reaped): with the pid it names one process, which a reused pid does
+    not match."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return None
+    fields = stat.rsplit(")", 1)[1].split()  # the fields after "(comm)": field 3 (state) is fields[0]
+    return None if fields[0] in ("Z", "X") else int(fields[19])  # field 22: starttime
+
+
+def _this_machine() -> tuple[str, str]:
+    try:
+        boot = Path("/proc/sys/kernel/random/boot_id").read_text().strip()
+    except OSError:
+        boot = ""
+    return socket.gethostname(), boot
+
+
+def _driver_identity() -> dict | None:
+    """Who the driver is, for ``_watch_driver`` (None where /proc is not there)."""
+    ticks = _start_ticks(os.getpid())
+    return None if ticks is None else {"machine": _this_machine(), "pid": os.getpid(), "ticks": ticks}
+
+
+_WATCHED: set[tuple[int, int]] = set()
+
+
+def _watch_driver(driver: dict | None) -> None:
+    """On the driver's machine, ends this worker as soon as the driver is gone (its trainings die with the worker:
+    PR_SET_PDEATHSIG). Ray kills a dead driver's workers too, but only once it notices, which on a loaded
+    machine took seconds: long enough for a killed benchmark's training to run on and finish. Armed only where
+    the worker sees the driver's own process (same machine and pid namespace); elsewhere Ray's own cleanup
+    stands."""
+    if not driver or driver["machine"] != _this_machine() or _start_ticks(driver["pid"]) != driver["ticks"]:
+        return
+    if (driver["pid"], driver["ticks"]) in _WATCHED:  # Ray reuses a worker for the driver's next task
+        return
+    _WATCHED.add((driver["pid"], driver["ticks"]))
+
+    def watch() -> None:
+        while _start_ticks(driver["pid"]) == driver["ticks"]:
+            threading.Event().wait(DRIVER_POLL_S)
+        os._exit(1)  # no cleanup to run: the driver that would read the results is gone
+
+    threading.Thread(target=watch, name="sata-driver-watch", daemon=True).start()
+
 
 def _sender(queue, k: int | None, key: str | None):
     def say(text: str) -> None:
@@ -45,11 +100,13 @@ def _sender(queue, k: int | None, key: str | None):
     return say
 
 
-def _collect_task(cfg: BenchmarkConfig, job: DatasetJob, queue) -> dict:
+def _collect_task(cfg: BenchmarkConfig, job: DatasetJob, queue, driver: dict | None = None) -> dict:
+    _watch_driver(driver)
     return collect_dataset(cfg, job, _sender(queue, None, None))
 
 
-def _train_task(cfg: BenchmarkConfig, spec: RunSpec, k: int, data: dict, queue) -> dict:
+def _train_task(cfg: BenchmarkConfig, spec: RunSpec, k: int, data: dict, queue, driver: dict | None = None) -> dict:
+    _watch_driver(driver)
     job = prepare_run(cfg, spec, k, data)
     if job.done:
         return {"job": job, "info": None}
@@ -70,7 +127,8 @@ def _train_task(cfg: BenchmarkConfig, spec: RunSpec, k: int, data: dict, queue) 
     return {"job": job, "info": train_step(job, on_step)}
 
 
-def _evaluate_task(cfg: BenchmarkConfig, trained: dict, queue) -> dict:
+def _evaluate_task(cfg: BenchmarkConfig, trained: dict, queue, driver: dict | None = None) -> dict:
+    _watch_driver(driver)
     job, info = trained["job"], trained["info"]
     if info is None:
         return {"job": job, "evals": None}
@@ -139,17 +197,20 @@ class RayExecutor(Executor):
         train = ray.remote(_train_task)
         evaluate = ray.remote(_evaluate_task)
         jobs = dataset_jobs(cfg, runs)
+        driver = _driver_identity()
         pending: dict = {}  # ObjectRef -> (what, subject, k)
         data_refs = {}
         for job in jobs:
-            ref = collect.options(**res["collect"], name=f"collect {job.task}").remote(cfg, job, queue)
+            ref = collect.options(**res["collect"], name=f"collect {job.task}").remote(cfg, job, queue, driver)
             data_refs[job.key] = ref
             pending[ref] = ("collect", job, None)
         if not cfg.collect_only:
             for k, spec in enumerate(runs, 1):
                 data_ref = data_refs[dataset_key(spec.task, run_envs(cfg, spec).source)]
-                t = train.options(**res["train"], name=f"train {spec.key}").remote(cfg, spec, k, data_ref, queue)
-                e = evaluate.options(**res["evaluate"], name=f"evaluate {spec.key}").remote(cfg, t, queue)
+                t = train.options(**res["train"], name=f"train {spec.key}").remote(
+                    cfg, spec, k, data_ref, queue, driver
+                )
+                e = evaluate.options(**res["evaluate"], name=f"evaluate {spec.key}").remote(cfg, t, queue, driver)
                 pending[t], pending[e] = ("train", spec, k), ("evaluate", spec, k)
 
         datasets: dict[tuple, dict] = {}
