@@ -325,6 +325,74 @@ def test_auxiliary_state_loss_trains_on_the_privileged_state_and_acts_without_it
         SataPolicy(make_config("sata", aux_state_weight=1.0, input_features=inputs))
 
 
+class _Truth(torch.nn.Module):
+    """Stands in for the state-estimate head: returns a fixed (B, n) "estimate"."""
+
+    def __init__(self, value: torch.Tensor):
+        super().__init__()
+        self.value = value
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.value
+
+
+def test_state_estimate_is_rung_zeros_token_read_from_the_cameras():
+    """``state_estimate_dims``: an MLP on the cameras' features estimates those entries of the environment state;
+    the estimate is the token rung 0 reads (with the true state in its place, the chunk is rung 0's with the same
+    weights); the loss adds weight x mean |estimate - normalised state|; a few steps fit it; inference needs no
+    environment state."""
+    from policy_fixtures import E, features
+
+    dims = [10]  # card_slide: the card's fan angle
+    policy = make_policy("sata", state_estimate_dims=dims, state_estimate_weight=0.5)
+    batch = make_batch(policy.config, B=4, seed=3)
+    policy.train()
+    torch.manual_seed(0)
+    loss, info = policy(batch)
+    est = policy.model.state_estimate_pred  # (B, 1)
+    assert est.shape == (4, 1)
+    by_hand = (est - batch[ENV_STATE][:, dims]).abs().mean()
+    torch.testing.assert_close(torch.tensor(info["state_estimate_loss"]), by_hand.detach(), rtol=1e-6, atol=1e-7)
+    torch.testing.assert_close(loss, info["l1_loss"] + policy.config.kl_weight * info["kld_loss"] + 0.5 * by_hand,
+                               rtol=1e-5, atol=1e-6)  # fmt: skip
+    # The token: with the true state as the "estimate", the policy is rung 0's token reader with the same weights.
+    reader = make_policy("sata", use_environment_state=True, environment_state_dims=dims)
+    missing, unexpected = reader.load_state_dict(policy.state_dict(), strict=False)
+    assert not missing and all(k.startswith("model.state_estimate_head.") for k in unexpected), (missing, unexpected)
+    policy.eval(), reader.eval()
+    obs = observation(batch)
+    head = policy.model.state_estimate_head
+    policy.model.state_estimate_head = _Truth(obs[ENV_STATE][:, dims])
+    torch.testing.assert_close(policy.predict_action_chunk(obs), reader.predict_action_chunk(obs), rtol=1e-5,
+                               atol=1e-6)  # fmt: skip
+    policy.model.state_estimate_head = head
+    # Its gradient trains the head and the camera CNN: a few steps on one batch fit the entry.
+    policy.train()
+    opt = torch.optim.Adam(policy.parameters(), lr=1e-3)
+    first = info["state_estimate_loss"]
+    for _ in range(40):
+        loss, info = policy(batch)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    assert info["state_estimate_loss"] < 0.3 * first
+    # Inference reads no environment state: the chunk is the same without it.
+    policy.eval()
+    chunk = policy.predict_action_chunk(obs)
+    torch.testing.assert_close(policy.predict_action_chunk({k: v for k, v in obs.items() if k != ENV_STATE}), chunk,
+                               rtol=0, atol=0)  # fmt: skip
+    # Bad settings name what was expected.
+    with pytest.raises(SataConfigError, match="use_environment_state=true reads: choose one"):
+        make_config("sata", state_estimate_dims=dims, use_environment_state=True)
+    with pytest.raises(SataConfigError, match="use_cameras is false"):
+        make_config("sata", state_estimate_dims=dims, use_cameras=False)
+    with pytest.raises(ValueError, match=rf"state_estimate_dims \[{E}\]: expected distinct indices"):
+        make_policy("sata", state_estimate_dims=[E])
+    inputs = {k: v for k, v in features().items() if k != ENV_STATE}
+    with pytest.raises(ValueError, match="--privileged-state"):
+        SataPolicy(make_config("sata", state_estimate_dims=dims, input_features=inputs))
+
+
 def test_privileged_rung_without_environment_state_says_how_to_record_it():
     from policy_fixtures import features
 

@@ -146,6 +146,13 @@ class SataConfig(PreTrainedConfig):
     # `sata collect --privileged-state`.
     aux_state_weight: float = 0.0
     aux_state_dims: list[int] | None = None
+    # The environment-state token of rung 0, estimated instead of read: entries state_estimate_dims (None: off)
+    # of observation.environment_state are predicted from the cameras' features (an MLP on their flattened
+    # maps, the perception probe's design, scripts/perception_probe.py) and the estimate, in normalised units,
+    # is the token. Trained with an L1 loss against the recorded state (weight state_estimate_weight) plus the
+    # action loss through the token; inference needs no privileged state. Not with use_environment_state.
+    state_estimate_dims: list[int] | None = None
+    state_estimate_weight: float = 1.0
 
     # ---- the representation (None: from the method preset)
     tactile_mode: str | None = None  # "none" | "tokens"
@@ -311,6 +318,14 @@ class SataConfig(PreTrainedConfig):
             raise ValueError(f"normalization_std_floor={self.normalization_std_floor}: expected a positive number")
         if not self.aux_state_weight >= 0:
             raise ValueError(f"aux_state_weight={self.aux_state_weight}: expected >= 0 (0: no auxiliary loss)")
+        if self.state_estimate_dims is not None:
+            if self.use_environment_state:
+                raise ValueError("state_estimate_dims estimates the environment-state token that "
+                                 "use_environment_state=true reads: choose one")  # fmt: skip
+            if not self.use_cameras:
+                raise ValueError("state_estimate_dims reads the estimate from the cameras, but use_cameras is false")
+            if not self.state_estimate_weight >= 0:
+                raise ValueError(f"state_estimate_weight={self.state_estimate_weight}: expected >= 0")
         if self.n_obs_steps != 1:
             raise ValueError(f"n_obs_steps={self.n_obs_steps}: only the current observation is supported")
 
@@ -351,7 +366,7 @@ class SataConfig(PreTrainedConfig):
             raise ValueError(
                 f"SaTA needs 'observation.state' (joint positions); the inputs are: {sorted(self.input_features)}"
             )
-        for name in ("environment_state_dims", "aux_state_dims"):  # indices into observation.environment_state
+        for name in ("environment_state_dims", "aux_state_dims", "state_estimate_dims"):  # environment_state indices
             dims = getattr(self, name)
             if dims is not None and self.env_state_feature is not None:
                 width = self.env_state_feature.shape[0]
@@ -363,6 +378,12 @@ class SataConfig(PreTrainedConfig):
             raise ValueError(
                 f"aux_state_weight={self.aux_state_weight} predicts 'observation.environment_state' (record it with "
                 f"`sata collect --privileged-state`); the inputs are: {sorted(self.input_features)}"
+            )
+        if self.state_estimate_dims is not None and self.env_state_feature is None:
+            raise ValueError(
+                f"state_estimate_dims={list(self.state_estimate_dims)} learns to estimate "
+                "'observation.environment_state' (record it with `sata collect --privileged-state`); the inputs "
+                f"are: {sorted(self.input_features)}"
             )
         if self.use_environment_state and self.env_state_feature is None:
             raise ValueError(

@@ -10,6 +10,7 @@ queries). The transformer layers are LeRobot's ACT layers (``lerobot.policies.ac
 from __future__ import annotations
 
 import functools
+import math
 from collections import deque
 from itertools import chain
 
@@ -274,7 +275,14 @@ class SataModel(nn.Module):
             dims = config.environment_state_dims or list(range(config.env_state_feature.shape[0]))
             self.register_buffer("env_state_dims", torch.tensor(dims, dtype=torch.long), persistent=False)
             self.env_state_proj = nn.Linear(len(dims), D)
-        self.token_pos_1d = nn.Embedding(3 if self.use_env_state else 2, D)  # latent, state[, environment state]
+        self.state_estimate = config.state_estimate_dims is not None
+        if self.state_estimate:  # the same token, from an estimate of those entries read from the cameras
+            dims = list(config.state_estimate_dims)
+            self.register_buffer("state_estimate_dims", torch.tensor(dims, dtype=torch.long), persistent=False)
+            self.env_state_proj = nn.Linear(len(dims), D)
+        # latent, state[, environment state or its estimate]
+        self.token_pos_1d = nn.Embedding(3 if self.use_env_state or self.state_estimate else 2, D)
+        self.state_estimate_pred: Tensor | None = None  # (B, len(dims)) normalised, set by each forward
         self.aux_state_pred: Tensor | None = None  # (B, len(aux dims)), set by each training forward
         if config.aux_state_weight:  # training only: the privileged state predicted from the encoder's output
             dims = config.aux_state_dims or list(range(config.env_state_feature.shape[0]))
@@ -288,6 +296,11 @@ class SataModel(nn.Module):
                     getattr(self, name).to(memory_format=torch.channels_last)
             if hasattr(self, "tactile"):
                 self.tactile.channels_last = True
+
+        if self.state_estimate:
+            width = sum(math.prod(f.shape[1:]) for f in self._feature_shapes_probe(config))
+            self.state_estimate_head = nn.Sequential(nn.Linear(width, 256), nn.ReLU(),
+                                                     nn.Linear(256, len(config.state_estimate_dims)))  # fmt: skip
 
         self.encoder = ACTEncoder(config)
         self.decoder = ACTDecoder(config)
@@ -348,6 +361,17 @@ class SataModel(nn.Module):
         if not last.pre_norm:
             y = last.norm2(y)
         return self.vae_encoder.norm(y)[0]  # (B, D)
+
+    @torch.no_grad()
+    def _feature_shapes_probe(self, config) -> list[Tensor]:
+        """Each camera's features of a blank image of its input shape (batch 1), computed once at construction
+        for their sizes; the backbone in eval mode, so that no normalisation statistics move."""
+        was = self.training
+        self.eval()
+        blank = {k: torch.zeros(1, *config.input_features[k].shape) for k in self.camera_keys}  # (1, C, H, W) each
+        feats = self._all_camera_features(blank)
+        self.train(was)
+        return [f.transpose(0, 1) if config.camera_keypoints else f for f in feats]  # (1, ...) each
 
     def _all_camera_features(self, batch: dict[str, Tensor]) -> list[Tensor]:
         """Each camera's features (``_camera_features`` or ``_camera_keypoints``), in ``camera_keys`` order. Cameras
@@ -429,11 +453,17 @@ class SataModel(nn.Module):
         if cfg.pose_usage == "state":
             state_in = torch.cat([state_n, self.global_pose_encoder(poses).flatten(1)], dim=-1)  # (B, J + S*P)
         tokens += [self.latent_proj(z).unsqueeze(0), self.state_proj(state_in).unsqueeze(0)]  # (1, B, D) each
+        camera_feats = self._all_camera_features(batch)  # each (B, D, h, w), or (K, B, D) keypoints
         if self.use_env_state:
             env_state = batch[OBS_ENV_STATE].index_select(-1, self.env_state_dims)  # (B, len(dims)), normalised
             tokens.append(self.env_state_proj(env_state).unsqueeze(0))  # (1, B, D)
+        elif self.state_estimate:
+            flat = [f.transpose(0, 1).flatten(1) if cfg.camera_keypoints else f.flatten(1) for f in camera_feats]
+            estimate = self.state_estimate_head(torch.cat(flat, dim=1))  # (B, len(dims)), normalised units
+            self.state_estimate_pred = estimate.float()
+            tokens.append(self.env_state_proj(estimate).unsqueeze(0))  # (1, B, D)
         pos += [self.token_pos_1d.weight[:, None][i : i + 1] for i in range(len(tokens))]  # (1, 1, D) each
-        for i, fmap in enumerate(self._all_camera_features(batch)):  # (B, D, h, w), or (K, B, D) keypoints
+        for i, fmap in enumerate(camera_feats):  # (B, D, h, w), or (K, B, D) keypoints
             if cfg.camera_keypoints:
                 tokens.append(fmap)  # (K, B, D)
                 pos.append((self.keypoint_embed.weight + self.camera_embed.weight[i])[:, None])  # (K, 1, D)
@@ -557,7 +587,9 @@ class SataPolicy(PreTrainedPolicy):
 
     def _check(self, batch: dict[str, Tensor], training: bool) -> None:
         required = [OBS_STATE, *self.model.camera_keys, *self.model.tactile_keys]
-        reads_env = self.model.use_env_state or (training and bool(self.config.aux_state_weight))
+        reads_env = self.model.use_env_state or (
+            training and (bool(self.config.aux_state_weight) or self.model.state_estimate)
+        )
         required += ([OBS_ENV_STATE] if reads_env else []) + ([ACTION] if training else [])
         missing = [k for k in required if k not in batch]
         if missing:
@@ -621,6 +653,11 @@ class SataPolicy(PreTrainedPolicy):
             kld = (-0.5 * (1 + log_var - mu.pow(2) - log_var.exp())).sum(-1).mean()
             info["kld_loss"] = kld.item()
             loss = l1 + self.config.kl_weight * kld
+        if self.model.state_estimate:  # the estimate read back as a token, learnt against the recorded state
+            target = batch[OBS_ENV_STATE].index_select(-1, self.model.state_estimate_dims).float()  # (B, len(dims))
+            est = F.l1_loss(self.model.state_estimate_pred, target)
+            info["state_estimate_loss"] = est.item()
+            loss = loss + self.config.state_estimate_weight * est
         if self.model.aux_state_pred is not None:  # the privileged state as a training signal (normalised units)
             target = batch[OBS_ENV_STATE].index_select(-1, self.model.aux_state_dims).float()  # (B, len(dims))
             aux = F.l1_loss(self.model.aux_state_pred, target)
