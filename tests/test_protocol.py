@@ -7,7 +7,7 @@ import json
 
 import pytest
 
-from sata.experiments import protocol
+from sata.experiments import plan, protocol
 
 LOG = """[sata benchmark] session start_step=0 log_freq=2
 INFO ot_train.py:641 step:2 smpl:128 ep:2 epch:0.41 loss:82.933 grdn:366.043 lr:1.0e-04 updt_s:0.586 data_s:4.506
@@ -102,3 +102,29 @@ def test_dataset_folders_differ_by_how_they_were_recorded(tmp_path):
     held = protocol.dataset_dir(tmp_path, "card_slide", None, "observed", True, 0.5)
     assert held == tmp_path / "data" / "card_slide+expert=observed+state+hold=0.5s"
     assert protocol.dataset_dir(tmp_path, "card_slide", None, "observed", True) != held
+
+
+def test_env_overrides_reach_collection_and_evaluation(tmp_path):
+    """``env_overrides`` (``sata benchmark --env``): every run's demonstrations are recorded with them, into a
+    folder of their own, and it is evaluated with them under ``eval_env_overrides``; the transfer experiment
+    keeps its regions on top."""
+    cfg = protocol.BenchmarkConfig(out=tmp_path, preset="cpu", tasks=["card_slide"], methods=["sata"], seeds=[0],
+                                   env_overrides={"fan_offset_deg": 0},
+                                   eval_env_overrides={"episode_s": 4.0})  # fmt: skip
+    (spec,) = cfg.runs()
+    envs = plan.run_envs(cfg, spec)
+    assert envs.source == {"fan_offset_deg": 0}
+    assert envs.target == {"fan_offset_deg": 0, "episode_s": 4.0} and envs.source_eval is None
+    (job,) = plan.dataset_jobs(cfg, [spec])
+    assert job.collect_overrides == {"fan_offset_deg": 0, "privileged_state": True, "hold_after_success_s": 0.5}
+    assert job.root == tmp_path / "data" / "card_slide+expert=observed+state+hold=0.5s@fan_offset_deg=0"
+    plain = protocol.BenchmarkConfig(out=tmp_path, preset="cpu", tasks=["card_slide"], methods=["sata"], seeds=[0])
+    assert plan.dataset_jobs(plain, plain.runs())[0].root != job.root
+    assert plan.run_envs(plain, plain.runs()[0]).source is None
+    transfer = protocol.BenchmarkConfig(out=tmp_path, preset="cpu", tasks=["card_slide"], seeds=[0],
+                                        experiment="transfer", env_overrides={"fan_offset_deg": 0})  # fmt: skip
+    spec = transfer.runs()[0]
+    source, target = protocol.transfer_regions("card_slide", transfer.transfer_shift_m)
+    envs = plan.run_envs(transfer, spec)
+    assert envs.source == {"fan_offset_deg": 0, **source}
+    assert envs.target == {"fan_offset_deg": 0, **target} and envs.source_eval == {"fan_offset_deg": 0, **source}

@@ -582,6 +582,9 @@ def _benchmark_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--batch-size", type=int)
     p.add_argument("--lr", type=float)
     p.add_argument("--eval-episodes", type=int)
+    p.add_argument("--env", type=_env_override, action="append", default=[], metavar="KEY=VALUE",
+                   help="task config override of collection and evaluation, e.g. fan_offset_deg=0 (card_slide's "
+                   "target fixed; repeatable; its datasets get their own folder)")  # fmt: skip
     p.add_argument("--eval-env", type=_env_override, action="append", default=[], metavar="KEY=VALUE",
                    help="task config override at evaluation, e.g. episode_s=4 (repeatable)")  # fmt: skip
     p.add_argument("--policy", type=_env_override, action="append", default=[], metavar="KEY=VALUE",
@@ -642,13 +645,18 @@ def _run_benchmark(args: argparse.Namespace) -> int:
             out=args.out, preset=args.preset, tasks=args.tasks, methods=args.methods, seeds=args.seeds,
             demos=args.demos, epochs=args.epochs, steps=args.steps, batch_size=args.batch_size, lr=args.lr,
             eval_episodes=args.eval_episodes, device=args.device, experiment=args.experiment,
-            transfer_shift_m=args.transfer_shift_m, eval_env_overrides=dict(args.eval_env) or None,
+            transfer_shift_m=args.transfer_shift_m, env_overrides=dict(args.env) or None,
+            eval_env_overrides=dict(args.eval_env) or None,
             policy_overrides=dict(args.policy) or None, n_videos=args.videos, checkpoints=args.checkpoints,
             eval_workers=args.eval_workers,
             train_threads=args.train_threads or None, train_processes=args.train_processes, only=args.only,
             shard=args.shard, overwrite=args.overwrite, reevaluate=args.reevaluate, collect_only=args.collect_only,
             resource_overrides=resources,
         )  # fmt: skip
+        if args.env:  # every task of the plan takes these fields (before any data is recorded)
+            for task in sorted({r.task for r in cfg.runs()}):
+                if error := _check_env_overrides(task, dict(args.env)):
+                    raise ValueError(f"{task}: {error}")
         if args.list:
             for r in cfg.runs():
                 print(protocol.run_dir(args.out, r))

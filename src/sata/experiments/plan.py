@@ -247,7 +247,10 @@ class BenchmarkConfig:
     device: str | None = None  # training and evaluation device
     experiment: str = "main"  # "main" (Tables I and II) or "transfer"
     transfer_shift_m: float = 0.08  # transfer: the base moves by -shift in y for training, +shift for evaluation
-    eval_env_overrides: dict | None = None  # task config overrides at evaluation
+    # Task config overrides of every run's collection and evaluation (e.g. card_slide's fan_offset_deg=0, its
+    # target fixed); its datasets get a folder of their own (``dataset_dir`` tags them).
+    env_overrides: dict | None = None
+    eval_env_overrides: dict | None = None  # task config overrides at evaluation only (over env_overrides)
     policy_overrides: dict | None = None  # extra --policy.KEY=VALUE of lerobot-train
     n_videos: int | None = None  # videos of the first evaluation episodes of each run
     checkpoints: int | None = None  # checkpoints per training (resume points); None: the preset's
@@ -361,11 +364,12 @@ class RunEnvs:
 
 
 def run_envs(cfg: BenchmarkConfig, spec: RunSpec) -> RunEnvs:
+    env = dict(cfg.env_overrides or {})
     if spec.experiment == "transfer":
         source, target = transfer_regions(spec.task, cfg.transfer_shift_m)
-        base = cfg.eval_env_overrides or {}
-        return RunEnvs(source, {**base, **target}, {**base, **source})
-    return RunEnvs(None, dict(cfg.eval_env_overrides or {}), None)
+        base = {**env, **(cfg.eval_env_overrides or {})}
+        return RunEnvs({**env, **source}, {**base, **target}, {**base, **source})
+    return RunEnvs(env or None, {**env, **(cfg.eval_env_overrides or {})}, None)
 
 
 def dataset_jobs(cfg: BenchmarkConfig, runs: Sequence[RunSpec]) -> list[DatasetJob]:

@@ -105,8 +105,9 @@ def execute(cfg: BenchmarkConfig, executor: Executor, print_fn: Callable[[str], 
         if p.scaled_down:
             print_fn(f"[benchmark] scaled down from the paper's recipe: {p.scaled_down}")
         changed = cfg.changed_from_preset()
-        if changed or cfg.eval_env_overrides or cfg.policy_overrides:
-            extra = f", evaluation env {cfg.eval_env_overrides}" if cfg.eval_env_overrides else ""
+        if changed or cfg.env_overrides or cfg.eval_env_overrides or cfg.policy_overrides:
+            extra = f", env {cfg.env_overrides}" if cfg.env_overrides else ""
+            extra += f", evaluation env {cfg.eval_env_overrides}" if cfg.eval_env_overrides else ""
             extra += f", policy {cfg.policy_overrides}" if cfg.policy_overrides else ""
             print_fn(f"[benchmark] changed from the preset: {changed}{extra}")
 
