@@ -223,6 +223,40 @@ def test_expert_succeeds(task):
     env.close()
 
 
+def test_card_press_offset_moves_where_the_expert_lands_and_nothing_else():
+    """``press_offset_m``: each episode's press point is drawn within the half-widths around PRESS_IN_CARD_M, the
+    privileged expert lands and lifts off there (MuJoCo's pad position in the card frame), and the default draws
+    nothing: its episodes (deck, target) are those of a config without the field."""
+    from sata.envs.card_slide import PRESS_IN_CARD_M
+
+    half = (0.008, 0.012)
+    plain, varied = make("card_slide", cameras=()), make("card_slide", cameras=(), press_offset_m=half)
+    points = []
+    for seed in (0, 1):
+        plain.reset(seed=seed)
+        obs, _ = varied.reset(seed=seed)
+        assert plain.press_in_card_m.tolist() == list(PRESS_IN_CARD_M)
+        press = varied.press_in_card_m
+        assert np.all(np.abs(press - PRESS_IN_CARD_M) <= half) and not np.allclose(press, PRESS_IN_CARD_M)
+        points.append(press)
+        # The same deck and target: the press point is drawn after them.
+        assert varied.deck_params["xy"] == plain.deck_params["xy"]
+        assert varied.fan_target_rad == plain.fan_target_rad
+        expert = varied.make_expert()
+        expert.reset()
+        done = False
+        while not done:
+            obs, _, term, trunc, info = varied.step(expert.act(obs))
+            done = term or trunc
+        end = varied.end_state()
+        assert info["is_success"], (seed, end)
+        assert end["first_touch_in_card_mm"] == pytest.approx(1000 * press, abs=2.0)
+        assert end["pad_in_card_mm"] == pytest.approx(1000 * press, abs=2.0)
+    assert not np.allclose(points[0], points[1])
+    plain.close()
+    varied.close()
+
+
 def test_hold_after_success_records_what_follows_without_changing_the_outcome():
     """With ``hold_after_success_s`` the episode runs that many control steps past success; until success it is
     step for step the same episode as without (the reference), and its outcome metrics are those of the

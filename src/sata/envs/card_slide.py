@@ -91,6 +91,11 @@ class CardSlideConfig(TaskConfig):
     fan_deg: float = 30.0
     fan_offset_deg: float = 8.0
     fan_tol_deg: float = 2.5
+    # Where the experts press on the card: PRESS_IN_CARD_M plus a uniform offset per episode of up to these
+    # half-widths (m; x along the card from the pivot, y across it). 0: always the nominal point. A policy's
+    # landings scatter 5-10 mm (docs/results.md), and with one press point in every demonstration the thumb's
+    # place on the card stands in for the card's angle (session 14); varied, the card must be read.
+    press_offset_m: tuple[float, float] = (0.0, 0.0)
     overshoot_deg: float = 10.0  # fanned this far past the target: the card is off the deck (scattered)
     bend_force_n: float = 2.0  # thumb-card normal force above this bends the card
     card_friction_nm: float = 0.015  # Coulomb friction of the card's hinge (N m)
@@ -206,8 +211,12 @@ class CardSlideEnv(SataEnv):
         axis_angle = rng.uniform(0, 2 * np.pi)
         tilt = rng.uniform(0, 1) * c.deck_tilt_rad
         self.fan_target_rad = math.radians(c.fan_deg + rng.uniform(-1, 1) * c.fan_offset_deg)
+        self.press_in_card_m = np.asarray(PRESS_IN_CARD_M, dtype=float)
+        if any(c.press_offset_m):  # drawn only when asked: the episodes of the default config stay as they were
+            self.press_in_card_m = self.press_in_card_m + rng.uniform(-1, 1, 2) * np.asarray(c.press_offset_m)
         self.deck_params = {"xy": xy.tolist(), "yaw": yaw, "height_offset": height, "tilt_axis": axis_angle,
-                            "tilt": tilt, "fan_target_rad": self.fan_target_rad}  # fmt: skip
+                            "tilt": tilt, "fan_target_rad": self.fan_target_rad,
+                            "press_in_card_m": self.press_in_card_m.tolist()}  # fmt: skip
         T = self.nominal_deck(xy, yaw)
         T[2, 3] += height
         axis = np.array([math.cos(axis_angle), math.sin(axis_angle), 0.0])
@@ -224,8 +233,8 @@ class CardSlideEnv(SataEnv):
         corner = self.card_frame(np.eye(4), self.fan_target_rad) @ np.array([2 * CARD_HALF_M[0], -2 * CARD_HALF_M[1],
                                                                           -2 * CARD_HALF_M[2], 1.0])  # fmt: skip
         self.model.geom_pos[self._marker] = corner[:3] - np.array([0, 0, 0.001])
-        # The robot starts with the pad 60 mm above the nominal deck's press point, the hand in CARD_POSE.
-        T_pad = self.pad_on_card(self.nominal_deck(), 0.0, 0.06)
+        # The robot starts with the pad 60 mm above the nominal deck's nominal press point, the hand in CARD_POSE.
+        T_pad = self.pad_on_card(self.nominal_deck(), 0.0, 0.06, PRESS_IN_CARD_M)
         q_arm = self.arm_q_for_palm(T_pad @ np.linalg.inv(self.T_palm_pad_nominal))
         q = self.q_hand_closed.copy()
         q[: len(ARM_JOINTS)] = q_arm
@@ -234,11 +243,14 @@ class CardSlideEnv(SataEnv):
         self._touched = False
         self._first_touch_in_card_m: np.ndarray | None = None  # the pad centre in the card frame at first touch
 
-    def pad_on_card(self, T_world_deck: np.ndarray, angle: float, height_m: float) -> np.ndarray:
-        """(4, 4) pad pose at the press point of the card fanned by ``angle``, ``height_m`` above its surface."""
+    def pad_on_card(self, T_world_deck: np.ndarray, angle: float, height_m: float,
+                    press_in_card_m: tuple[float, float] | np.ndarray | None = None) -> np.ndarray:  # fmt: skip
+        """(4, 4) pad pose at the press point (default: this episode's, ``press_in_card_m``) of the card fanned by
+        ``angle``, ``height_m`` above its surface."""
+        press = self.press_in_card_m if press_in_card_m is None else press_in_card_m
         T = np.eye(4)
         T[:3, :3] = R_CARD_PAD
-        T[:3, 3] = [*PRESS_IN_CARD_M, height_m]
+        T[:3, 3] = [press[0], press[1], height_m]
         return self.card_frame(T_world_deck, angle) @ T
 
     # ---- events --------------------------------------------------------------------------------------
