@@ -121,8 +121,10 @@ def check_checkpoint(path: str | Path, task: str, env_overrides: dict | None = N
 
 # Task-config fields that may differ between a dataset and its evaluation without changing the task: the
 # observation of the privileged state (the policy's inputs decide it), the collector's hold after success, the
-# time limit, and the head camera (warned about on its own above, datasets older than the field included).
-_EVAL_MAY_DIFFER = frozenset({"privileged_state", "hold_after_success_s", "episode_s", "head_camera"})
+# time limit, the head camera (warned about on its own above, datasets older than the field included), and
+# where card_slide's experts press (what the demonstrations show, not the task a policy is evaluated on).
+_EVAL_MAY_DIFFER = frozenset({"privileged_state", "hold_after_success_s", "episode_s", "head_camera",
+                              "press_offset_m"})  # fmt: skip
 
 
 def config_differences(recorded: dict, evaluated: dict) -> list[str]:
