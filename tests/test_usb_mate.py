@@ -120,3 +120,65 @@ def test_sata_policy_anchors_ten_sensors_to_their_own_palms(tmp_path):
     # same pose (mirror hands in the same pinch), not poses 0.46 m apart.
     thumb_l, thumb_r = links.index("left_thumb_tactile"), links.index("right_thumb_tactile")
     assert torch.linalg.norm(seen["poses"][:, thumb_l, :3] - seen["poses"][:, thumb_r, :3], dim=-1).max() < 0.08
+
+
+# ---- the observed expert: the plug's in-hand pose from touch and the hand's joints ----------------------
+
+
+def test_plug_estimate_matches_mujoco_on_grasps_it_was_not_fitted_on():
+    """The shipped estimator (fitted on the resets of seeds 0-399) against MuJoCo's pose of the plug in the right
+    palm, on ten other seeds: within the errors the privileged expert tolerates (scripts/mate_belief_tolerance.py:
+    all 20 episodes mated with 0.5 mm across and 2 deg of yaw), and far closer than the nominal grasp."""
+    from scipy.spatial.transform import Rotation
+
+    from sata.envs.usb_mate import PlugPoseEstimator
+
+    env = make("usb_mate", cameras=())
+    estimate = PlugPoseEstimator.for_env(env)
+    est_err, nominal_err = [], []
+    for seed in range(5000, 5010):
+        obs, _ = env.reset(seed=seed)
+        T_true = env.object_in_palm("plug", "right_")
+        for T, errs in ((estimate(obs), est_err), (env.T_palm_plug_nominal, nominal_err)):
+            d = np.linalg.solve(T_true, T)  # the error in the true plug's frame
+            errs.append([*np.abs(d[:3, 3]) * 1e3, np.degrees(Rotation.from_matrix(d[:3, :3]).magnitude())])
+    est_err, nominal_err = np.array(est_err), np.array(nominal_err)  # (10, 4): |x|, |y|, |z| mm, angle deg
+    assert est_err[:, 1].max() < 1.0 and est_err[:, 2].max() < 0.3 and est_err[:, 3].max() < 3.0, est_err
+    assert est_err[:, 1].mean() < 0.5 * nominal_err[:, 1].mean()
+    assert est_err[:, 3].mean() < 0.3 * nominal_err[:, 3].mean()
+
+
+def test_observed_mate_expert_never_reads_the_plug_pose_and_mates():
+    """Its actions are a function of the observations (the port's pose aside, which stands for the cameras): with
+    the simulator's in-hand pose of the plug made unreadable inside the expert, it still mates."""
+    env = make("usb_mate", cameras=())
+    real = env.object_in_palm
+
+    def guarded(body, side=None):
+        if body == "plug":
+            raise AssertionError("the observed expert read the plug's in-hand pose")
+        return real(body, side)
+
+    def call(fn, *args):
+        env.object_in_palm = guarded
+        try:
+            return fn(*args)
+        finally:
+            env.object_in_palm = real
+
+    obs, _ = env.reset(seed=5003)
+    expert = call(env.make_expert, False, "observed")
+    call(expert.reset)
+    while True:
+        obs, _, terminated, truncated, info = env.step(call(expert.act, obs))
+        if terminated or truncated:
+            break
+    assert info["is_success"], info
+    with pytest.raises(AssertionError, match="read the plug"):
+        call(env.make_expert().reset)  # the guard works: the privileged expert reads it at once
+
+
+def test_plug_estimator_refuses_a_grasp_it_was_not_fitted_for():
+    env = make("usb_mate", cameras=(), plug_yaw_rad=0.3)
+    with pytest.raises(ValueError, match=r"plug_yaw_rad=0.3 \(fitted at 0.17\).*fit_mate_plug_estimator"):
+        env.make_expert(kind="observed")

@@ -24,15 +24,19 @@ body, the right hand the plug, and the two meet in the air.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import json
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
 
 import mujoco
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from sata.envs.base import SataEnv, TaskConfig, TaskEvents, pose9
 from sata.envs.experts import PoseServoExpert, pose_error
 from sata.envs.grasp import PINCH_OPEN, acquire_pinches, hand_q
 from sata.envs.usb_insert import PLUG_HALF_M, SLOT_DEPTH_M, WALL_M
+from sata.robot import ROBOT_JOINTS
 from sata.sim.robot import SimConfig, _look_quat, set_pad_contact
 
 # The slot's half sizes across the port: along y (its short side) and along z (its long side).
@@ -191,8 +195,13 @@ class UsbMateEnv(SataEnv):
             np.float32
         )
 
+    expert_kinds = ("privileged", "blind", "observed")
+
     def make_expert(self, blind: bool = False, kind: str | None = None) -> MateExpert:
-        return MateExpert(self, blind=self.expert_kind(blind, kind) == "blind")
+        kind = self.expert_kind(blind, kind)
+        if kind == "observed":
+            return ObservedMateExpert(self)
+        return MateExpert(self, blind=kind == "blind")
 
 
 class _HeldServo(PoseServoExpert):
@@ -203,7 +212,11 @@ class _HeldServo(PoseServoExpert):
         super().__init__(env, blind)
         self.target = None
 
+    belief: np.ndarray | None = None  # (4, 4) a fixed in-hand pose to act on (the observed expert's estimate)
+
     def tool_in_palm(self) -> np.ndarray:
+        if self.belief is not None:
+            return self.belief
         return self.nominal if self.blind else self.env.object_in_palm(self.body, self.side)
 
     def target_tool(self) -> np.ndarray:
@@ -274,3 +287,152 @@ class MateExpert:
             self.depth_m = min(self.end_m, self.depth_m + self.plug.insert_speed_m_s * self.env.dt_s)
             self.plug.target = self._plug_at(self.depth_m)
         return np.concatenate([self.port.act(), self.plug.act()]).astype(np.float32)
+
+
+# --------------------------------------------------------------------------------------------------
+# The observed expert: the plug's in-hand pose read from touch and the hand's joints
+
+
+# The plug's pinch: the right thumb's and index finger's pads, and those fingers' joints (the pads' place in the
+# palm). The arm's joints are left out on purpose: at reset they sag by about 1e-6 rad under the held plug's
+# weight, which a ridge fit reads the plug's offset from (R^2 0.95 in usb_insert) but no real encoder resolves.
+ESTIMATOR_PADS = ("right_thumb", "right_index")
+ESTIMATOR_JOINTS = tuple(f"right_{j}" for j in ROBOT_JOINTS if j.startswith(("thumb_", "index_")))
+ESTIMATOR_PATH = Path(__file__).with_name("assets") / "usb_mate_plug_estimator.json"
+# The config fields the estimator's fit depends on (a different grasp distribution needs a new fit).
+ESTIMATOR_CONFIG_FIELDS = ("plug_grasp_x_m", "plug_offset_x_m", "plug_offset_y_m", "plug_yaw_rad", "plug_mass_kg")
+
+
+def _pad_moments(depth: np.ndarray) -> list[float]:
+    """12 moments of a (rows, cols) depth image in [0, 1]: of the contact mask, then depth-weighted: the weight,
+    the centroid (rows, cols, in pad units -0.5..0.5) and the three second central moments."""
+    rows, cols = depth.shape
+    ii, jj = np.mgrid[0:rows, 0:cols]
+    ii, jj = ii / (rows - 1) - 0.5, jj / (cols - 1) - 0.5
+    out = []
+    for w in ((depth > 0).astype(float), depth):
+        s = w.sum() + 1e-9
+        ci, cj = (w * ii).sum() / s, (w * jj).sum() / s
+        out += [s / depth.size, ci, cj, (w * (ii - ci) ** 2).sum() / s, (w * (jj - cj) ** 2).sum() / s,
+                (w * (ii - ci) * (jj - cj)).sum() / s]  # fmt: skip
+    return out
+
+
+def plug_estimator_features(obs: dict) -> np.ndarray:
+    """(F,) what the plug estimator reads from one observation: the depth channel of the two pinching pads'
+    tactile images (uint8 / 255, flattened), their ``_pad_moments``, and the thumb's and index finger's joints
+    (rad) from ``observation.state``."""
+    depth = [np.asarray(obs[f"observation.images.tactile_{p}"], dtype=float)[..., 0] / 255.0 for p in ESTIMATOR_PADS]
+    state = np.asarray(obs["observation.state"], dtype=float)
+    names = [f"{side}{j}" for side in SIDES for j in ROBOT_JOINTS]
+    joints = state[[names.index(j) for j in ESTIMATOR_JOINTS]]
+    return np.concatenate([*(d.ravel() for d in depth), *(_pad_moments(d) for d in depth), joints])
+
+
+def _offset_to_pose(y: np.ndarray) -> np.ndarray:
+    """(6,) (mm along the nominal plug's x, y, z; rotation vector in deg) -> (4, 4) relative transform."""
+    T = np.eye(4)
+    T[:3, 3] = y[:3] * 1e-3
+    T[:3, :3] = Rotation.from_rotvec(np.radians(y[3:])).as_matrix()
+    return T
+
+
+def _pose_to_offset(T: np.ndarray) -> np.ndarray:
+    return np.r_[T[:3, 3] * 1e3, np.degrees(Rotation.from_matrix(T[:3, :3]).as_rotvec())]
+
+
+def fit_plug_estimator(seeds: range, ridge: float = 0.01, folds: int = 5, progress=None) -> dict:
+    """Fits the plug estimator on the reset observations of ``seeds`` (privileged: the true in-hand poses are the
+    targets): ridge regression on standardised ``plug_estimator_features`` to the plug's pose relative to the
+    nominal grasp's (mm, deg). Returns the JSON-ready fit, with its ``folds``-fold cross-validated rms error."""
+    env = UsbMateEnv(UsbMateConfig(cameras=()))
+    X, Y = [], []
+    for k, seed in enumerate(seeds):
+        obs, _ = env.reset(seed=seed)
+        X.append(plug_estimator_features(obs))
+        Y.append(_pose_to_offset(np.linalg.solve(env.T_palm_plug_nominal, env.object_in_palm("plug", "right_"))))
+        if progress:
+            progress(k + 1, len(seeds))
+    X, Y = np.array(X), np.array(Y)  # (N, F), (N, 6)
+
+    def solve(X_tr, Y_tr):
+        mean, std = X_tr.mean(0), X_tr.std(0) + 1e-6
+        A = np.c_[(X_tr - mean) / std, np.ones(len(X_tr))]  # (N, F + 1)
+        W = np.linalg.solve(A.T @ A + ridge * len(A) * np.eye(A.shape[1]), A.T @ Y_tr)  # (F + 1, 6)
+        return mean, std, W
+
+    order = np.random.default_rng(0).permutation(len(X))
+    errors = []
+    for test in np.array_split(order, folds):
+        mean, std, W = solve(np.delete(X, test, 0), np.delete(Y, test, 0))
+        errors.append(np.c_[(X[test] - mean) / std, np.ones(len(test))] @ W - Y[test])
+    cv_rms = np.sqrt((np.vstack(errors) ** 2).mean(0))
+    mean, std, W = solve(X, Y)
+    return {
+        "what": "usb_mate's plug pose in the right palm, relative to the nominal grasp's, from one observation",
+        "targets": ["x_mm", "y_mm", "z_mm", "rx_deg", "ry_deg", "rz_deg"],
+        "pads": list(ESTIMATOR_PADS), "joints": list(ESTIMATOR_JOINTS),
+        "config": {k: asdict(env.config)[k] for k in ESTIMATOR_CONFIG_FIELDS},
+        "seeds": [seeds.start, seeds.stop], "ridge": ridge,
+        "target_std": np.round(Y.std(0), 4).tolist(), "cv_rms": np.round(cv_rms, 4).tolist(),
+        "mean": mean.tolist(), "std": std.tolist(), "weights": W.tolist(),
+    }  # fmt: skip
+
+
+class PlugPoseEstimator:
+    """The plug's in-hand pose from one observation (``fit_plug_estimator``'s linear map, loaded from JSON)."""
+
+    def __init__(self, fit: dict, T_palm_plug_nominal: np.ndarray):
+        self.mean, self.std = np.asarray(fit["mean"]), np.asarray(fit["std"])
+        self.weights = np.asarray(fit["weights"])  # (F + 1, 6)
+        if self.weights.shape != (len(self.mean) + 1, 6):
+            raise ValueError(f"plug estimator: weights {self.weights.shape}, expected ({len(self.mean) + 1}, 6)")
+        self.T_palm_plug_nominal = T_palm_plug_nominal
+
+    @classmethod
+    def for_env(cls, env: UsbMateEnv, path: Path = ESTIMATOR_PATH) -> PlugPoseEstimator:
+        with open(path) as f:
+            fit = json.load(f)
+        config = asdict(env.config)
+        changed = {k: (v, config[k]) for k, v in fit["config"].items() if not np.isclose(config[k], v)}
+        if changed:
+            diffs = ", ".join(f"{k}={now} (fitted at {was})" for k, (was, now) in changed.items())
+            raise ValueError(
+                f"the observed usb_mate expert's plug estimator ({path}) was fitted for another grasp: {diffs}; "
+                "refit it for this config (scripts/fit_mate_plug_estimator.py)"
+            )
+        return cls(fit, env.T_palm_plug_nominal)
+
+    def offset(self, obs: dict) -> np.ndarray:
+        """(6,) the estimated offset from the nominal grasp (mm, deg)."""
+        x = (plug_estimator_features(obs) - self.mean) / self.std
+        return np.r_[x, 1.0] @ self.weights
+
+    def __call__(self, obs: dict) -> np.ndarray:
+        """(4, 4) the estimated pose of the plug in the right palm."""
+        return self.T_palm_plug_nominal @ _offset_to_pose(self.offset(obs))
+
+
+class ObservedMateExpert(MateExpert):
+    """``MateExpert`` acting on what a policy observes, except the port's pose (see below).
+
+    The plug's in-hand pose, the hidden state that touch has to close (the blind expert, assuming the nominal
+    grasp, succeeds 4 %), is estimated once, from the reset observation: the two pinching pads' tactile images
+    and the thumb's and index finger's joints, through a linear map fitted on privileged resets
+    (``PlugPoseEstimator``; assets/usb_mate_plug_estimator.json, scripts/fit_mate_plug_estimator.py). The
+    insertion then runs as the privileged expert's with that belief.
+
+    The port is not estimated: its pose is read from the simulation every step, standing for what the head and
+    left wrist cameras show (as ``card_slide``'s observed expert takes the deck's position and yaw). The port's
+    settled grasp is invisible to touch (the plate covers the left thumb's pad; the index finger touches it at a
+    corner), so no tactile estimate of it exists here; a policy has to read it from its cameras."""
+
+    def __init__(self, env: UsbMateEnv):
+        super().__init__(env, blind=False)
+        self.estimator = PlugPoseEstimator.for_env(self.env)
+
+    def reset(self) -> None:
+        # The reset observation, as the policy receives it (no cameras: the estimate reads touch and joints).
+        obs = self.env.robot.observation(())
+        self.plug.belief = self.estimator(obs)
+        super().reset()
