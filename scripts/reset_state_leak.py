@@ -13,21 +13,14 @@ import sys
 import numpy as np
 
 import sata.envs
+from sata.utils.ridge import cross_validated_errors
 
 ENCODER_RAD = 1.5e-3
 
 
 def cv_r2(X: np.ndarray, Y: np.ndarray, ridge: float = 1e-3, folds: int = 5) -> np.ndarray:
-    order = np.random.default_rng(0).permutation(len(X))
-    errors = []
-    for test in np.array_split(order, folds):
-        train = np.setdiff1d(order, test)
-        mean, std = X[train].mean(0), X[train].std(0) + 1e-12
-        A = np.c_[(X[train] - mean) / std, np.ones(len(train))]
-        B = np.c_[(X[test] - mean) / std, np.ones(len(test))]
-        W = np.linalg.solve(A.T @ A + ridge * len(train) * np.eye(A.shape[1]), A.T @ Y[train])
-        errors.append(B @ W - Y[test])
-    return 1 - (np.vstack(errors) ** 2).mean(0) / Y.var(0).clip(1e-12)
+    errors = cross_validated_errors(X, Y, ridge, folds, std_floor=1e-12)  # the sag's std is about 1e-6 rad
+    return 1 - (errors**2).mean(0) / Y.var(0).clip(1e-12)
 
 
 def main(task: str, n: int, out: str) -> None:

@@ -38,6 +38,7 @@ from sata.envs.grasp import PINCH_OPEN, acquire_pinches, hand_q
 from sata.envs.usb_insert import PLUG_HALF_M, SLOT_DEPTH_M, WALL_M
 from sata.robot import ROBOT_JOINTS
 from sata.sim.robot import SimConfig, _look_quat, set_pad_contact
+from sata.utils.ridge import cross_validated_errors, fit_ridge, predict_ridge
 
 # The slot's half sizes across the port: along y (its short side) and along z (its long side).
 SLOT_HALF_YZ_M = (0.0025, 0.0065)
@@ -298,6 +299,8 @@ class MateExpert:
 # weight, which a ridge fit reads the plug's offset from (R^2 0.95 in usb_insert) but no real encoder resolves.
 ESTIMATOR_PADS = ("right_thumb", "right_index")
 ESTIMATOR_JOINTS = tuple(f"right_{j}" for j in ROBOT_JOINTS if j.startswith(("thumb_", "index_")))
+_STATE_NAMES = [f"{side}{j}" for side in SIDES for j in ROBOT_JOINTS]  # observation.state's order
+_ESTIMATOR_JOINT_INDEX = [_STATE_NAMES.index(j) for j in ESTIMATOR_JOINTS]
 ESTIMATOR_PATH = Path(__file__).with_name("assets") / "usb_mate_plug_estimator.json"
 # The config fields the estimator's fit depends on (a different grasp distribution needs a new fit).
 ESTIMATOR_CONFIG_FIELDS = ("plug_grasp_x_m", "plug_offset_x_m", "plug_offset_y_m", "plug_yaw_rad", "plug_mass_kg")
@@ -323,9 +326,7 @@ def plug_estimator_features(obs: dict) -> np.ndarray:
     tactile images (uint8 / 255, flattened), their ``_pad_moments``, and the thumb's and index finger's joints
     (rad) from ``observation.state``."""
     depth = [np.asarray(obs[f"observation.images.tactile_{p}"], dtype=float)[..., 0] / 255.0 for p in ESTIMATOR_PADS]
-    state = np.asarray(obs["observation.state"], dtype=float)
-    names = [f"{side}{j}" for side in SIDES for j in ROBOT_JOINTS]
-    joints = state[[names.index(j) for j in ESTIMATOR_JOINTS]]
+    joints = np.asarray(obs["observation.state"], dtype=float)[_ESTIMATOR_JOINT_INDEX]
     return np.concatenate([*(d.ravel() for d in depth), *(_pad_moments(d) for d in depth), joints])
 
 
@@ -354,20 +355,8 @@ def fit_plug_estimator(seeds: range, ridge: float = 0.01, folds: int = 5, progre
         if progress:
             progress(k + 1, len(seeds))
     X, Y = np.array(X), np.array(Y)  # (N, F), (N, 6)
-
-    def solve(X_tr, Y_tr):
-        mean, std = X_tr.mean(0), X_tr.std(0) + 1e-6
-        A = np.c_[(X_tr - mean) / std, np.ones(len(X_tr))]  # (N, F + 1)
-        W = np.linalg.solve(A.T @ A + ridge * len(A) * np.eye(A.shape[1]), A.T @ Y_tr)  # (F + 1, 6)
-        return mean, std, W
-
-    order = np.random.default_rng(0).permutation(len(X))
-    errors = []
-    for test in np.array_split(order, folds):
-        mean, std, W = solve(np.delete(X, test, 0), np.delete(Y, test, 0))
-        errors.append(np.c_[(X[test] - mean) / std, np.ones(len(test))] @ W - Y[test])
-    cv_rms = np.sqrt((np.vstack(errors) ** 2).mean(0))
-    mean, std, W = solve(X, Y)
+    cv_rms = np.sqrt((cross_validated_errors(X, Y, ridge, folds) ** 2).mean(0))
+    mean, std, W = fit_ridge(X, Y, ridge)
     return {
         "what": "usb_mate's plug pose in the right palm, relative to the nominal grasp's, from one observation",
         "targets": ["x_mm", "y_mm", "z_mm", "rx_deg", "ry_deg", "rz_deg"],
@@ -405,8 +394,7 @@ class PlugPoseEstimator:
 
     def offset(self, obs: dict) -> np.ndarray:
         """(6,) the estimated offset from the nominal grasp (mm, deg)."""
-        x = (plug_estimator_features(obs) - self.mean) / self.std
-        return np.r_[x, 1.0] @ self.weights
+        return predict_ridge(plug_estimator_features(obs), self.mean, self.std, self.weights)
 
     def __call__(self, obs: dict) -> np.ndarray:
         """(4, 4) the estimated pose of the plug in the right palm."""
