@@ -182,3 +182,34 @@ def test_plug_estimator_refuses_a_grasp_it_was_not_fitted_for():
     env = make("usb_mate", cameras=(), plug_yaw_rad=0.3)
     with pytest.raises(ValueError, match=r"plug_yaw_rad=0.3 \(fitted at 0.17\).*fit_mate_plug_estimator"):
         env.make_expert(kind="observed")
+
+
+def test_end_state_places_the_tip_against_mujocos_geoms():
+    """``end_state``'s tip and axis error, against the plug's box geom and the port's plate as MuJoCo places
+    them (the tip: the box's centre plus its half length along its x; the slot's axis: the port body's x), at
+    reset and at the end of a privileged expert's mating (tip past the success depth, axes aligned)."""
+    from sata.envs.usb_mate import PLUG_HALF_M
+
+    env = make("usb_mate", cameras=())
+    obs, _ = env.reset(seed=2)
+    expert = env.make_expert()
+    expert.reset()
+    for step in range(1000):
+        d = env.data
+        plug, port = d.geom("plug_geom"), d.body("port")
+        R_port = port.xmat.reshape(3, 3)
+        tip_world = plug.xpos + plug.xmat.reshape(3, 3)[:, 0] * PLUG_HALF_M[0]
+        tip_mm = 1000 * R_port.T @ (tip_world - port.xpos)
+        cos = float(plug.xmat.reshape(3, 3)[:, 0] @ R_port[:, 0])
+        end = env.end_state()
+        np.testing.assert_allclose(end["tip_in_port_mm"], tip_mm, atol=0.01)
+        assert abs(end["axis_error_deg"] - np.degrees(np.arccos(np.clip(cos, -1, 1)))) < 0.01
+        assert end["dropped"] is False
+        if step == 0:
+            assert end["tip_in_port_mm"][0] < -10  # at reset the plug is well outside the slot
+        obs, _, terminated, truncated, info = env.step(expert.act(obs))
+        if terminated or truncated:
+            break
+    assert info["is_success"]
+    end = env.end_state()
+    assert end["tip_in_port_mm"][0] >= 1000 * env.config.success_depth_m - 1e-6 and end["axis_error_deg"] < 5, end

@@ -25,6 +25,7 @@ body, the right hand the plug, and the two meet in the air.
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -184,6 +185,18 @@ class UsbMateEnv(SataEnv):
         progress = max(p[0], 0.0) / c.success_depth_m if inside else 0.0
         return TaskEvents(success=bool(success), failure=failure, contact=contact, progress_m=float(p[0]),
                           progress=float(progress))  # fmt: skip
+
+    def end_state(self) -> dict:
+        """Where the plug ended against the port (what a timeout or a jam was): its tip in the port's frame (mm;
+        x: depth into the slot, success at ``success_depth_m``; y, z across the slot, inside while within
+        ``slot_half_mm``), the angle between the plug's axis and the slot's (deg), and whether a held
+        object dropped."""
+        T_port_plug = np.linalg.solve(self.body_pose("port"), self.body_pose("plug"))  # (4, 4)
+        tip_mm = 1000 * self.tip_in_port()  # (3,)
+        axis_deg = math.degrees(math.acos(float(np.clip(T_port_plug[0, 0], -1.0, 1.0))))
+        return {"tip_in_port_mm": [round(float(v), 2) for v in tip_mm], "axis_error_deg": round(axis_deg, 2),
+                "slot_half_mm": [round(1000 * SLOT_HALF_YZ_M[0], 2), round(1000 * SLOT_HALF_YZ_M[1], 2)],
+                "dropped": bool(self.held_dropped())}  # fmt: skip
 
     def task_state(self) -> dict:
         return {"plug_offset": self.plug_offset.tolist(), "port_offset": self.port_offset.tolist(),
