@@ -157,6 +157,22 @@ def test_experts_writes_rates_for_both_experts(tmp_path, capsys):
     assert {"blind_success_rate", "expert_first_contact_success_rate", "expert_completion_time_s"} <= set(report)
 
 
+def test_experts_run_on_the_task_variant_env_names(tmp_path, capsys):
+    """``sata experts --env``: with the grasp's offsets zeroed the blind expert's nominal belief is the truth, so it
+    mates on seeds where it fails on the default task; the variant is recorded; a misspelt field is one line."""
+    out = tmp_path / "experts.json"
+    zero = ["--env", "grasp_offset_x_m=0", "--env", "grasp_offset_y_m=0", "--env", "grasp_yaw_rad=0"]
+    assert main(["experts", "--task", "usb_insert", "--episodes", "2", "--json", str(out), *zero]) == 0
+    report = json.loads(out.read_text())
+    assert report["env_overrides"] == {"grasp_offset_x_m": 0, "grasp_offset_y_m": 0, "grasp_yaw_rad": 0}
+    assert [e["is_success"] for e in report["blind_episodes"]] == [True, True], report["blind_episodes"]
+    assert main(["experts", "--task", "usb_insert", "--episodes", "2", "--json", str(out)]) == 0
+    assert not all(e["is_success"] for e in json.loads(out.read_text())["blind_episodes"])
+    capsys.readouterr()
+    assert main(["experts", "--task", "usb_insert", "--episodes", "1", "--env", "grasp_yw_rad=0"]) == 2
+    assert "grasp_yw_rad" in capsys.readouterr().err
+
+
 def test_an_expert_a_task_lacks_is_named_with_the_ones_it_has(tmp_path, capsys):
     assert main(["collect", "--task", "usb_insert", "--episodes", "1", "--out", str(tmp_path / "d"),
                  "--expert", "observed", "--no-progress"]) == 2  # fmt: skip

@@ -293,14 +293,22 @@ def _experts_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed-start", type=int, default=0, help="first collection seed")
     p.add_argument("--workers", type=int, default=1, help="processes (one environment each)")
     p.add_argument("--json", help="write the rates and per-episode records here (atomically)")
+    p.add_argument("--env", type=_env_override, action="append", default=[], metavar="KEY=VALUE",
+                   help="a field of the task's config, e.g. port_yaw_rad=0 (the task variant the experts run on; "
+                   "recorded in the JSON; repeatable)")  # fmt: skip
 
 
 def _run_experts(args: argparse.Namespace) -> int:
     if _report_unknown_task(args.task):
         return 2
+    overrides = dict(args.env)
+    if error := _check_env_overrides(args.task, overrides):
+        print(f"error: {error}", file=sys.stderr)
+        return 2
     from sata.eval.experts import experts_report, format_report
 
-    report = experts_report(args.task, args.episodes, workers=args.workers, seed_start=args.seed_start)
+    report = experts_report(args.task, args.episodes, workers=args.workers, seed_start=args.seed_start,
+                            env_overrides=overrides)  # fmt: skip
     print(format_report(report))
     if args.json:
         from sata.utils.io import atomic_write_json

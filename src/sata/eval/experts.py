@@ -52,20 +52,23 @@ def run_expert(task: str, seeds: Iterable[int], blind: bool = False, workers: in
     return sorted((e for r in results for e in r), key=lambda e: e["seed"])
 
 
-def experts_report(task: str, episodes: int, workers: int = 1, seed_start: int = 0) -> dict:
-    """Both experts over ``episodes`` collection seeds: rates, intervals and the per-episode records."""
+def experts_report(task: str, episodes: int, workers: int = 1, seed_start: int = 0,
+                   env_overrides: dict | None = None) -> dict:  # fmt: skip
+    """Both experts over ``episodes`` collection seeds: rates, intervals and the per-episode records; on the task
+    with ``env_overrides`` (config fields) where given."""
+    overrides = dict(env_overrides or {})
     from sata.data.seeds import collection_seeds
     from sata.envs import task_class
 
     seeds = collection_seeds(episodes, start=seed_start)
-    expert = run_expert(task, seeds, blind=False, workers=workers)
-    blind = run_expert(task, seeds, blind=True, workers=workers)
+    expert = run_expert(task, seeds, blind=False, workers=workers, **overrides)
+    blind = run_expert(task, seeds, blind=True, workers=workers, **overrides)
     se, sb = summarize(expert), summarize(blind)
     # Experts that act only on what the policy observes (the imitable ones), where the task has them.
     extra = {}
     for kind in task_class(task).expert_kinds:
         if kind not in ("privileged", "blind"):
-            eps = run_expert(task, seeds, workers=workers, kind=kind)
+            eps = run_expert(task, seeds, workers=workers, kind=kind, **overrides)
             extra[kind] = summarize(eps)
             extra[f"{kind}_episodes"] = eps
             extra[f"{kind}_success_rate"] = extra[kind]["success_rate"]
@@ -73,6 +76,7 @@ def experts_report(task: str, episodes: int, workers: int = 1, seed_start: int =
         "task": task,
         "episodes": episodes,
         "seeds": [seeds[0], seeds[-1]] if seeds else [],
+        "env_overrides": overrides,
         "expert_success_rate": se["success_rate"],
         "blind_success_rate": sb["success_rate"],
         "expert_first_contact_success_rate": se["first_contact_success_rate"],
