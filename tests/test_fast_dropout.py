@@ -148,28 +148,3 @@ def test_malloc_tuning_stops_mmapping_large_blocks(env):
         assert tuned == "True" and int(after) == 0  # from the heap now
     else:
         assert tuned == "False" and int(after) >= 4 << 20
-
-
-def test_fast_self_attention_fuses_q_k_and_matches_the_formula():
-    """ACT's self-attention passes one tensor as query and key: the fused q/k projection gives the formula's
-    output and gradients, and those of the unfused path (the same values passed as two tensors)."""
-    torch.manual_seed(0)
-    fast = use_fast_dropout(nn.MultiheadAttention(64, 4, dropout=0.1)).train()
-    x, v = torch.randn(25, 8, 64), torch.randn(25, 8, 64)
-    pad = torch.zeros(8, 25, dtype=torch.bool)
-    pad[:, -3:] = True
-    outs, grads = [], []
-    for key_of in (lambda t: t, lambda t: t.clone()):  # fused (key is query), then unfused
-        fast.zero_grad()
-        q = x.clone().requires_grad_(True)
-        torch.manual_seed(7)
-        out = fast(q, key_of(q), v, key_padding_mask=pad)[0]
-        out.square().sum().backward()
-        outs.append(out.detach())
-        grads.append((q.grad, fast.in_proj_weight.grad.clone()))
-    torch.manual_seed(7)
-    mask = keep_mask((8 * 4, 25, 25), 0.1)
-    torch.testing.assert_close(outs[0], _reference_attention(fast, x, x, v, pad, mask.float()), rtol=1e-5, atol=1e-5)
-    torch.testing.assert_close(outs[0], outs[1], rtol=1e-6, atol=1e-6)
-    for a, b in zip(grads[0], grads[1], strict=True):
-        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-5)

@@ -91,13 +91,8 @@ class FastMultiheadAttention(nn.MultiheadAttention):
         hd = E // H
         w_q, w_k, w_v = self.in_proj_weight.chunk(3)
         b_q, b_k, b_v = self.in_proj_bias.chunk(3)
-        if query is key:  # ACT's self-attention (q = k = x + pos): one matmul for both projections
-            qk = F.linear(query, self.in_proj_weight[: 2 * E], self.in_proj_bias[: 2 * E])  # (L, B, 2E)
-            q, k = qk.chunk(2, dim=-1)  # (L, B, E) each
-        else:
-            q, k = F.linear(query, w_q, b_q), F.linear(key, w_k, b_k)  # (L, B, E), (S, B, E)
-        q = q.reshape(L, B * H, hd).transpose(0, 1)  # (B*H, L, hd)
-        k = k.reshape(S, B * H, hd).transpose(0, 1)  # (B*H, S, hd)
+        q = F.linear(query, w_q, b_q).reshape(L, B * H, hd).transpose(0, 1)  # (B*H, L, hd)
+        k = F.linear(key, w_k, b_k).reshape(S, B * H, hd).transpose(0, 1)  # (B*H, S, hd)
         v = F.linear(value, w_v, b_v).reshape(S, B * H, hd).transpose(0, 1)  # (B*H, S, hd)
         logits = torch.bmm(q * (1.0 / math.sqrt(hd)), k.transpose(1, 2))  # (B*H, L, S)
         if key_padding_mask is not None:  # True = ignore that key (as in nn.MultiheadAttention)
