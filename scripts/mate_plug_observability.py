@@ -23,7 +23,6 @@ from sata.envs.usb_mate import (
     UsbMateConfig,
     UsbMateEnv,
     _pad_moments,
-    _pose_to_offset,
 )
 from sata.robot.constants import HAND_JOINTS
 from sata.utils.ridge import cross_validated_errors
@@ -54,19 +53,29 @@ SETS = {  # name -> feature groups
 }
 
 
-def main(out: str, n: int = 400, ridge: float = 0.01) -> None:
-    env = UsbMateEnv(UsbMateConfig(cameras=()))
+def reset_samples(env: UsbMateEnv, n: int) -> tuple[list[dict[str, np.ndarray]], np.ndarray]:
+    """The feature groups of the resets of seeds 0..n-1 and the plug's true offsets, (n, 6) mm and deg relative
+    to the nominal grasp (``UsbMateEnv.plug_grasp_offset``)."""
     groups, Y = [], []
     for k in range(n):
         obs, _ = env.reset(seed=k)
         groups.append(features(obs))
-        Y.append(_pose_to_offset(np.linalg.solve(env.T_palm_plug_nominal, env.object_in_palm("plug", "right_"))))
+        Y.append(env.plug_grasp_offset())
         print(f"\r{k + 1}/{n} resets", end="", flush=True)
     print()
-    Y = np.array(Y)  # (N, 6) mm, deg relative to the nominal grasp
+    return groups, np.array(Y)
+
+
+def design(groups: list[dict[str, np.ndarray]], keys: tuple[str, ...]) -> np.ndarray:
+    """(N, F) the feature groups ``keys`` of every sample, side by side."""
+    return np.array([np.concatenate([g[key] for key in keys]) for g in groups])
+
+
+def main(out: str, n: int = 400, ridge: float = 0.01) -> None:
+    groups, Y = reset_samples(UsbMateEnv(UsbMateConfig(cameras=())), n)  # Y: (N, 6)
     rows = [{"features": "none (the nominal grasp)", "cv_rms": np.round(Y.std(0), 3).tolist(), "r2": [0.0] * 6}]
     for name, keys in SETS.items():
-        X = np.array([np.concatenate([g[key] for key in keys]) for g in groups])  # (N, F)
+        X = design(groups, keys)  # (N, F)
         err = cross_validated_errors(X, Y, ridge)  # (N, 6)
         rms = np.sqrt((err**2).mean(0))
         rows.append({"features": name, "n_features": X.shape[1], "cv_rms": np.round(rms, 3).tolist(),

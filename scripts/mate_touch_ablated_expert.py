@@ -21,12 +21,13 @@ import sys
 import numpy as np
 
 import sata.envs
-from sata.envs.usb_mate import ObservedMateExpert, _offset_to_pose, _pose_to_offset
+from sata.cli import _env_override
+from sata.envs.usb_mate import ObservedMateExpert, _offset_to_pose
 from sata.eval.stats import wilson_interval
 from sata.utils.ridge import fit_ridge, predict_ridge
 
 sys.path.insert(0, os.path.dirname(__file__))
-from mate_plug_observability import features
+from mate_plug_observability import design, features, reset_samples
 
 ESTIMATORS = {  # name -> feature groups of mate_plug_observability.features
     "touch + pinch joints (shipped features)": ("pinch_pads", "pinch_joints"),
@@ -35,16 +36,8 @@ ESTIMATORS = {  # name -> feature groups of mate_plug_observability.features
 }
 
 
-def _parse(kv: str) -> tuple[str, object]:
-    key, _, value = kv.partition("=")
-    try:
-        return key, json.loads(value)
-    except ValueError:
-        return key, value
-
-
 def main(out: str, episodes: int = 40, seed_start: int = 1000, *overrides: str) -> None:
-    env_kw = dict(_parse(kv) for kv in overrides)
+    env_kw = dict(_env_override(kv) for kv in overrides)  # KEY=VALUE, as `sata collect --env` reads them
     env = sata.envs.make("usb_mate", cameras=(), **env_kw)
     try:
         with open(out) as f:
@@ -53,28 +46,19 @@ def main(out: str, episodes: int = 40, seed_start: int = 1000, *overrides: str) 
         result = {"env_overrides": env_kw, "episodes": episodes, "seed_start": seed_start, "rows": []}
     if result["env_overrides"] != env_kw:
         raise SystemExit(f"{out} holds another variant: {result['env_overrides']}")
-    groups, Y = [], []
-    for seed in range(400):  # the fits' resets
-        obs, _ = env.reset(seed=seed)
-        groups.append(features(obs))
-        Y.append(_pose_to_offset(np.linalg.solve(env.T_palm_plug_nominal, env.object_in_palm("plug", "right_"))))
-        print(f"\rfit resets {seed + 1}/400", end="", flush=True)
-    print()
-    Y = np.array(Y)  # (400, 6) mm, deg
+    groups, Y = reset_samples(env, 400)  # the fits' resets; Y: (400, 6) mm, deg
     for name, keys in ESTIMATORS.items():
         if any(r["estimator"] == name for r in result["rows"]):
             continue
-        X = np.array([np.concatenate([g[k] for k in keys]) for g in groups])  # (400, F)
-        fit = fit_ridge(X, Y, 0.01)
+        fit = fit_ridge(design(groups, keys), Y, 0.01)
         wins, ends, errors = 0, {}, []
         for k in range(episodes):
             seed = seed_start + k
             obs, _ = env.reset(seed=seed)
             expert = ObservedMateExpert(env)
             f = features(env.robot.observation(()))
-            y = predict_ridge(np.concatenate([f[key] for key in keys]), *fit)  # (6,) mm, deg
-            truth = _pose_to_offset(np.linalg.solve(env.T_palm_plug_nominal, env.object_in_palm("plug", "right_")))
-            errors.append(y - truth)
+            y = predict_ridge(design([f], keys)[0], *fit)  # (6,) mm, deg
+            errors.append(y - env.plug_grasp_offset())
             expert.estimator = lambda _obs, y=y: env.T_palm_plug_nominal @ _offset_to_pose(y)
             expert.reset()
             while True:

@@ -198,6 +198,11 @@ class UsbMateEnv(SataEnv):
                 "slot_half_mm": [round(1000 * SLOT_HALF_YZ_M[0], 2), round(1000 * SLOT_HALF_YZ_M[1], 2)],
                 "dropped": bool(self.held_dropped())}  # fmt: skip
 
+    def plug_grasp_offset(self) -> np.ndarray:
+        """(6,) the plug's true pose in the right palm relative to the nominal grasp's (mm along its x, y, z;
+        rotation vector in deg): what the observed expert's estimator is fitted to predict (privileged)."""
+        return _pose_to_offset(np.linalg.solve(self.T_palm_plug_nominal, self.object_in_palm("plug", "right_")))
+
     def task_state(self) -> dict:
         return {"plug_offset": self.plug_offset.tolist(), "port_offset": self.port_offset.tolist(),
                 "T_world_bases": {s: T.tolist() for s, T in self.T_world_bases.items()}}  # fmt: skip
@@ -364,7 +369,7 @@ def fit_plug_estimator(seeds: range, ridge: float = 0.01, folds: int = 5, progre
     for k, seed in enumerate(seeds):
         obs, _ = env.reset(seed=seed)
         X.append(plug_estimator_features(obs))
-        Y.append(_pose_to_offset(np.linalg.solve(env.T_palm_plug_nominal, env.object_in_palm("plug", "right_"))))
+        Y.append(env.plug_grasp_offset())
         if progress:
             progress(k + 1, len(seeds))
     X, Y = np.array(X), np.array(Y)  # (N, F), (N, 6)
