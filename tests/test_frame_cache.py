@@ -103,3 +103,60 @@ def test_make_dataset_hook(dataset_root, monkeypatch):
         assert not isinstance(factory.make_dataset(cfg).reader, cache.CachedDatasetReader)
     finally:
         cache.uninstall_lerobot_hook()
+
+
+def test_uint8_samples_are_lerobots_after_lerobot_trains_division(dataset_root):
+    """uint8_images: the cached images come out (C, H, W) uint8; lerobot-train's own ``.to(float32) / 255.0`` of
+    them gives LeRobot's float samples bit for bit, and every other key is LeRobot's unchanged."""
+    ref_ds, ds = _dataset(dataset_root), _dataset(dataset_root)
+    assert cache.attach_frame_cache(ds, uint8_images=True)
+    keys = set(cache.cacheable_keys(ds))
+    assert keys <= set(ds.meta.camera_keys)  # the keys lerobot-train's loop converts
+    for i in [0, 5, len(ds) - 1]:
+        ref, new = ref_ds[i], ds[i]
+        assert list(ref) == list(new)
+        for k in keys:
+            assert new[k].dtype == torch.uint8 and new[k].shape == ref[k].shape, k
+            assert torch.equal(new[k].to(dtype=torch.float32) / 255.0, ref[k]), k
+        _assert_same({k: v for k, v in ref.items() if k not in keys}, {k: v for k, v in new.items() if k not in keys})
+    # what a spawned DataLoader worker receives keeps the setting
+    assert pickle.loads(pickle.dumps(ds))[3]["observation.images.head"].dtype == torch.uint8
+
+
+def test_uint8_images_refused_with_image_transforms(dataset_root):
+    from lerobot.datasets import LeRobotDataset
+    from lerobot.transforms.transforms import ImageTransforms, ImageTransformsConfig
+
+    ds = LeRobotDataset("local/sata_card_slide", root=dataset_root,
+                        image_transforms=ImageTransforms(ImageTransformsConfig(enable=True)))  # fmt: skip
+    assert cache.attach_frame_cache(ds, uint8_images=True)
+    assert not ds.reader._uint8_images and ds[0]["observation.images.head"].dtype == torch.float32
+
+
+def test_lerobot_train_is_recognised_and_still_divides_uint8_cameras():
+    """uint8 samples are only handed to LeRobot's training loop; the pinned LeRobot's loop must still turn a uint8
+    camera key into float32 / 255 (if an upgrade drops that, this fails rather than training on 0..255)."""
+    import inspect
+
+    from lerobot.scripts import lerobot_train
+
+    src = inspect.getsource(lerobot_train.train)
+    assert "for cam_key in dataset.meta.camera_keys:" in src
+    assert "batch[cam_key].dtype == torch.uint8" in src
+    assert "batch[cam_key].to(dtype=torch.float32) / 255.0" in src
+    assert src.index("/ 255.0") < src.index("batch = preprocessor(batch)")
+    assert not cache.called_from_lerobot_train()
+    scope = {"probe": cache.called_from_lerobot_train}
+    exec(compile("def train():\n    return probe()\n", lerobot_train.__file__, "exec"), scope)
+    assert scope["train"]()
+
+
+def test_episode_bounds_match_lerobots_rows(dataset_root):
+    ds = _dataset(dataset_root)
+    reader = ds._ensure_reader()
+    bounds = cache.episode_bounds(ds.meta)
+    assert len(bounds) == ds.meta.total_episodes == 2
+    for i, (a, b) in enumerate(bounds):
+        row = ds.meta.episodes[i]
+        assert (a, b) == (row["dataset_from_index"], row["dataset_to_index"])
+    assert reader is not None

@@ -84,7 +84,8 @@ def test_bf16_autocast_outputs_float32_close_to_float32():
 @pytest.mark.parametrize("method", ["sata"])
 def test_training_with_cache_and_workers_gives_the_same_weights(tmp_path, method):
     """Two lerobot-train runs from the same seed: LeRobot's data path without workers (SATA_FRAME_CACHE=0,
-    --num_workers=0), and the frame cache with a spawned worker. The checkpoints are equal, bit for bit."""
+    --num_workers=0), and the frame cache with a spawned worker (its images handed over as uint8, divided by 255 in
+    lerobot-train's loop). The checkpoints are equal, bit for bit."""
     from safetensors.torch import load_file
 
     from sata.data.collect import collect
@@ -103,6 +104,8 @@ def test_training_with_cache_and_workers_gives_the_same_weights(tmp_path, method
         proc = subprocess.run(cmd, env=env, capture_output=True, text=True)
         assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-3000:]
         assert ("frame cache:" in proc.stdout + proc.stderr) == (cache == "1")
+        # inside lerobot-train the cache hands its images over as uint8 (the loop divides by 255)
+        assert ("uint8 samples" in proc.stdout + proc.stderr) == (cache == "1")
         weights.append(load_file(str(out / "checkpoints/last/pretrained_model/model.safetensors")))
     assert weights[0].keys() == weights[1].keys()
     for k in weights[0]:

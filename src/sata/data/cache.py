@@ -19,6 +19,13 @@ MB), so a sample does not go through ``datasets``' row formatting at all: 2.2 ->
 samples with a 20-step action chunk, one core, session 5); what is left is mostly converting the seven images to
 float. ``tests/test_frame_cache.py`` checks that every sample is LeRobot's own, bit for bit.
 
+Inside ``lerobot-train`` (session 17) two more things go: the worker hands the cached images over as (C, H, W)
+uint8, since LeRobot's loop divides every uint8 camera key of the batch by 255 itself (the same float32 values,
+a quarter of the bytes through shared memory, no per-sample conversion); and each episode's bounds are read
+once instead of formatting a row of ``meta.episodes`` (with every image key's statistics) per sample. CPU time
+of a worker's batch of 64 with a 20-step chunk: ``card_slide`` 33.8 -> 15.1 ms (see docs/benchmarks.md).
+Outside ``lerobot-train`` (a dataset used directly) samples stay float32, as LeRobot's own.
+
 How it is switched on. Importing ``lerobot_policy_sata`` (LeRobot imports it at the start of every CLI, to
 register ``--policy.type=sata``) calls ``install_lerobot_hook()``: LeRobot's ``make_dataset`` then attaches the
 cache to the training dataset it returns. This applies to every policy trained in that environment (the
@@ -28,6 +35,8 @@ dataset does not know the policy). Environment variables:
   ``1`` (always), ``0`` (never: LeRobot's own data path, apart from ``sata.experiments.train_entry``'s
   action-chunk fix).
 - ``SATA_FRAME_CACHE_MAX_GB``: the size limit of ``auto``, default 4.
+- ``SATA_FRAME_CACHE_UINT8``: ``0`` keeps float32 samples inside ``lerobot-train`` too (default: uint8 there,
+  unless the dataset has image transforms, which run on float images).
 
 Not cached: the splits of ``--dataset.eval_split > 0`` (LeRobot opens them itself), video features (they
 are decoded by LeRobot's video path as before), depth images, datasets with an index
@@ -38,6 +47,7 @@ from __future__ import annotations
 
 import logging
 import os
+import sys
 import time
 from collections.abc import Callable
 
@@ -102,6 +112,12 @@ def query_hf_dataset_fast(reader, query_indices: dict[str, list[int]], fallback:
 def _image_to_float(frame: torch.Tensor) -> torch.Tensor:
     """(H, W, C) uint8 -> (C, H, W) float32 in [0, 1], exactly as torchvision's ``ToTensor`` on the PIL image."""
     return frame.permute(2, 0, 1).contiguous().to(dtype=torch.float32).div(255)
+
+
+def _image_to_chw_uint8(frame: torch.Tensor) -> torch.Tensor:
+    """(H, W, C) uint8 -> (C, H, W) uint8: ``_image_to_float`` without the ``/ 255``, which ``lerobot-train``'s
+    loop applies to a uint8 camera key of the whole batch (``.to(torch.float32) / 255.0``, the same values)."""
+    return frame.permute(2, 0, 1).contiguous()
 
 
 def cacheable_keys(dataset) -> list[str]:
@@ -180,11 +196,13 @@ def _mode() -> str:
     return {"": "auto", "true": "1", "on": "1", "yes": "1", "false": "0", "off": "0", "no": "0"}.get(mode, mode)
 
 
-def attach_frame_cache(dataset, max_bytes: int | None = None, force: bool = False) -> bool:
+def attach_frame_cache(dataset, max_bytes: int | None = None, force: bool = False, uint8_images: bool = False) -> bool:
     """Decodes the images of a ``LeRobotDataset`` once and makes its reader serve samples from that cache.
     Returns whether the cache is now in use (False, with the reason logged, where it does not apply or the
     decoded images would exceed ``max_bytes``, default ``SATA_FRAME_CACHE_MAX_GB``). ``force`` ignores the
-    size limit."""
+    size limit. ``uint8_images``: the cached images come out as (C, H, W) uint8, for a consumer that divides
+    by 255 itself (``lerobot-train``'s loop does; see ``_make_dataset_with_cache``); refused (False kept) when
+    the dataset has image transforms, which run on float images."""
     from lerobot.datasets import LeRobotDataset
 
     if not isinstance(dataset, LeRobotDataset):
@@ -193,7 +211,11 @@ def attach_frame_cache(dataset, max_bytes: int | None = None, force: bool = Fals
     reader = dataset._ensure_reader()
     if reader.hf_dataset is None:
         reader.load_and_activate()
+    if uint8_images and reader._image_transforms is not None:
+        log.info("frame cache: image transforms run on float images; samples stay float32")
+        uint8_images = False
     if isinstance(reader, CachedDatasetReader):
+        reader._uint8_images = uint8_images
         return True
     if getattr(reader.hf_dataset, "_indices", None) is not None:
         log.info("frame cache: the dataset has an index mapping; not cached")
@@ -221,9 +243,21 @@ def attach_frame_cache(dataset, max_bytes: int | None = None, force: bool = Fals
     reader._frame_cache = cache
     reader._column_cache = columns
     reader._rest_view = None
-    log.info("frame cache: %d frames x %d images decoded once in %.1f s (%.0f MB, shared memory)",
-             dataset.num_frames, len(keys), time.perf_counter() - t0, size / 2**20)  # fmt: skip
+    reader._uint8_images = uint8_images
+    reader._episode_bounds = episode_bounds(reader._meta)
+    log.info("frame cache: %d frames x %d images decoded once in %.1f s (%.0f MB, shared memory%s)",
+             dataset.num_frames, len(keys), time.perf_counter() - t0, size / 2**20,
+             ", uint8 samples" if uint8_images else "")  # fmt: skip
     return True
+
+
+def episode_bounds(meta) -> list[tuple[int, int]]:
+    """(dataset_from_index, dataset_to_index) of each row of ``meta.episodes`` (row ``i`` is what LeRobot reads
+    for episode ``i``), read once column by column. LeRobot's ``_get_query_indices`` reads
+    ``meta.episodes[ep_idx]`` for every sample, which formats the episode's whole row (per-feature statistics
+    of every image key): a sixth of a worker's time on ``usb_mate`` (py-spy, session 17)."""
+    eps = meta.episodes
+    return [(int(a), int(b)) for a, b in zip(eps["dataset_from_index"], eps["dataset_to_index"], strict=True)]
 
 
 def _make_reader_class():
@@ -236,6 +270,29 @@ def _make_reader_class():
         _frame_cache: dict[str, torch.Tensor]
         _column_cache: dict[str, torch.Tensor]  # the numeric columns (build_column_cache)
         _rest_view = None
+        _uint8_images = False  # (C, H, W) uint8 images instead of float32 (attach_frame_cache's uint8_images)
+        _episode_bounds: list[tuple[int, int]] | None = None
+
+        def _image(self, frame: torch.Tensor) -> torch.Tensor:
+            return _image_to_chw_uint8(frame) if self._uint8_images else _image_to_float(frame)
+
+        def _get_query_indices(self, abs_idx: int, ep_idx: int):
+            """LeRobot 0.6.1's ``DatasetReader._get_query_indices`` with the episode's bounds from
+            ``_episode_bounds`` instead of a formatted row of ``meta.episodes``."""
+            if self._episode_bounds is None or not 0 <= ep_idx < len(self._episode_bounds):
+                return DatasetReader._get_query_indices(self, abs_idx, ep_idx)
+            ep_start, ep_end = self._episode_bounds[ep_idx]
+            query_indices = {
+                key: [max(ep_start, min(ep_end - 1, abs_idx + delta)) for delta in delta_idx]
+                for key, delta_idx in self.delta_indices.items()
+            }
+            padding = {
+                f"{key}_is_pad": torch.BoolTensor(
+                    [(abs_idx + delta < ep_start) | (abs_idx + delta >= ep_end) for delta in delta_idx]
+                )
+                for key, delta_idx in self.delta_indices.items()
+            }
+            return query_indices, padding
 
         def __getstate__(self):
             state = dict(self.__dict__)
@@ -253,7 +310,7 @@ def _make_reader_class():
             view, names = self._rest_view
             row = view[idx] if view is not None else {}
             frames, columns = self._frame_cache, self._column_cache
-            return {k: (_image_to_float(frames[k][idx]) if k in frames else
+            return {k: (self._image(frames[k][idx]) if k in frames else
                         _as_torch_tensor(columns[k], idx) if k in columns else row[k])
                     for k in names}  # fmt: skip
 
@@ -264,7 +321,7 @@ def _make_reader_class():
                 for key, q_idx in rest.items():
                     if key in reader._frame_cache:
                         rows = q_idx if to_rel is None else [to_rel[i] for i in q_idx]
-                        out[key] = torch.stack([_image_to_float(reader._frame_cache[key][r]) for r in rows])
+                        out[key] = torch.stack([reader._image(reader._frame_cache[key][r]) for r in rows])
                     else:
                         other[key] = q_idx
                 if other:
@@ -335,6 +392,21 @@ CachedDatasetReader = _make_reader_class()
 # lerobot-train: the cache on the training dataset LeRobot makes
 
 _ORIGINAL_MAKE_DATASET = None
+ENV_UINT8 = "SATA_FRAME_CACHE_UINT8"  # "0": float32 samples from the cache even inside lerobot-train
+
+
+def called_from_lerobot_train() -> bool:
+    """Whether LeRobot's ``lerobot_train.train`` is on the call stack: its loop turns every uint8 camera key of a
+    batch into float32 (``.to(dtype=torch.float32) / 255.0``) before the preprocessor, so the cache can hand its
+    images over as uint8 (a quarter of the bytes through the DataLoader's shared memory, and no per-sample
+    float conversion in the worker; tests/test_frame_cache.py checks the pinned LeRobot still does this)."""
+    frame = sys._getframe(1)
+    while frame is not None:
+        code = frame.f_code
+        if code.co_name == "train" and code.co_filename.replace(os.sep, "/").endswith("scripts/lerobot_train.py"):
+            return True
+        frame = frame.f_back
+    return False
 
 
 def _make_dataset_with_cache(cfg):
@@ -344,7 +416,8 @@ def _make_dataset_with_cache(cfg):
         # make_train_eval_datasets discards this dataset and opens the two splits itself: nothing to cache.
         log.info("frame cache: not used with dataset.eval_split > 0")
     elif mode != "0":
-        attach_frame_cache(dataset, force=mode == "1")
+        uint8 = os.environ.get(ENV_UINT8, "auto").strip().lower() not in ("0", "false", "off", "no")
+        attach_frame_cache(dataset, force=mode == "1", uint8_images=uint8 and called_from_lerobot_train())
     return dataset
 
 
