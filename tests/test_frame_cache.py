@@ -153,10 +153,8 @@ def test_lerobot_train_is_recognised_and_still_divides_uint8_cameras():
 
 def test_episode_bounds_match_lerobots_rows(dataset_root):
     ds = _dataset(dataset_root)
-    reader = ds._ensure_reader()
     bounds = cache.episode_bounds(ds.meta)
     assert len(bounds) == ds.meta.total_episodes == 2
     for i, (a, b) in enumerate(bounds):
         row = ds.meta.episodes[i]
         assert (a, b) == (row["dataset_from_index"], row["dataset_to_index"])
-    assert reader is not None

@@ -191,8 +191,9 @@ def _as_torch_tensor(column: torch.Tensor, idx: int) -> torch.Tensor:
     return v.to(torch.int64, copy=True)
 
 
-def _mode() -> str:
-    mode = os.environ.get(ENV, "auto").strip().lower()
+def _mode(env: str = ENV) -> str:
+    """``env``'s setting: "auto" (unset or empty), "1" or "0" (also as true/on/yes, false/off/no), else as given."""
+    mode = os.environ.get(env, "auto").strip().lower()
     return {"": "auto", "true": "1", "on": "1", "yes": "1", "false": "0", "off": "0", "no": "0"}.get(mode, mode)
 
 
@@ -416,8 +417,8 @@ def _make_dataset_with_cache(cfg):
         # make_train_eval_datasets discards this dataset and opens the two splits itself: nothing to cache.
         log.info("frame cache: not used with dataset.eval_split > 0")
     elif mode != "0":
-        uint8 = os.environ.get(ENV_UINT8, "auto").strip().lower() not in ("0", "false", "off", "no")
-        attach_frame_cache(dataset, force=mode == "1", uint8_images=uint8 and called_from_lerobot_train())
+        uint8 = _mode(ENV_UINT8) != "0" and called_from_lerobot_train()
+        attach_frame_cache(dataset, force=mode == "1", uint8_images=uint8)
     return dataset
 
 
