@@ -206,3 +206,71 @@ def test_cli_tables_and_benchmark_list(tmp_path, capsys):
                                                str(out / "runs/usb_insert/vision_only/seed1")]  # fmt: skip
     assert main(["benchmark", "--out", str(out), "--methods", "nope"]) == 2
     assert "known methods" in capsys.readouterr().err
+
+
+def _lerobot_run(tmp: Path, seed: int, steps: int, sr: float, method: str = "sata") -> tuple[Path, Path, Path]:
+    """A hand-made lerobot-train output folder (its train_config only), its dataset's meta and its final
+    evaluation (SR ``sr`` over 20 episodes); returns (run folder, eval JSON, dataset root)."""
+    root = tmp / "data"
+    (root / "meta").mkdir(parents=True, exist_ok=True)
+    (root / "meta" / "info.json").write_text(json.dumps({"total_episodes": 10, "total_frames": 1600, "fps": 30}))
+    (root / "meta" / "sata.json").write_text(json.dumps({
+        "task": "usb_mate", "expert": {"expert": "observed"}, "seed_start": 0,
+        "env": {"task_config": {"port_yaw_rad": 0}, "scene_revision": 1, "urdf_text": "<robot/>"}}))  # fmt: skip
+    run = tmp / f"run{seed}"
+    cfg_dir = run / "checkpoints" / "last" / "pretrained_model"
+    cfg_dir.mkdir(parents=True)
+    (cfg_dir / "train_config.json").write_text(json.dumps({
+        "policy": {"method": method, "size": "cpu"}, "seed": seed, "steps": steps, "batch_size": 64,
+        "optimizer": {"lr": 1e-4}, "log_freq": 100, "dataset": {"root": str(root)}}))  # fmt: skip
+    ev = tmp / f"eval{seed}.json"
+    ev.write_text(json.dumps({
+        "task": "usb_mate", "policy_path": f"{run}/checkpoints/{steps:06d}/pretrained_model", "episodes": 20,
+        "seeds": [1000000, 1000019], "env_overrides": {"port_yaw_rad": 0}, "success_rate": sr,
+        "success_rate_ci": list(wilson_interval(round(sr * 20), 20)), "end_events": {"success": round(sr * 20),
+        "timeout": 20 - round(sr * 20)}}))  # fmt: skip
+    return run, ev, root
+
+
+def _tracker(step_k: str, loss: float) -> str:
+    return f"INFO 2026-12-21 ot_train.py:420 step:{step_k} smpl:6K ep:37 epch:0.5 loss:{loss} grdn:1.0 lr:1.0e-04\n"
+
+
+def test_pack_lerobot_runs_into_the_benchmark_layout(tmp_path):
+    """Two hand-trained runs (SR 0.5 and 0.75, the second trained in two sessions) packed by
+    ``sata.experiments.pack``: Table I reads them as two seeds (mean 0.625, the t interval by hand), the loss
+    curve continues across the resumed session, and an evaluation of another step than the last is refused."""
+    from sata.experiments.pack import pack
+
+    out = tmp_path / "bench"
+    run0, ev0, _ = _lerobot_run(tmp_path, 0, 200, 0.5)
+    log0 = tmp_path / "run0.log"
+    log0.write_text(_tracker("100", 0.9) + "Training: 50%|\r" + _tracker("200", 0.5))
+    pack(run0, [log0], [0], ev0, [], "sata", 0, out, "cpu", "collect ...", "train ...")
+    run1, ev1, _ = _lerobot_run(tmp_path, 1, 200, 0.75)
+    first, resumed = tmp_path / "run1.log", tmp_path / "run1.resume.log"
+    first.write_text(_tracker("100", 0.8))
+    resumed.write_text(_tracker("200", 0.4))
+    extra = tmp_path / "ensemble_step100.json"
+    extra.write_text("{}")
+    rdir = pack(run1, [first, resumed], [0, 100], ev1, [extra], "sata", 1, out, "cpu", "", "")
+    assert rdir == out / "runs" / "usb_mate" / "sata" / "seed1"
+    assert (rdir / "evals" / "ensemble_step100.json").is_file()
+    loss = json.loads((rdir / "loss.json").read_text())
+    assert loss["steps"] == [100, 200] and loss["loss"] == [0.8, 0.4]
+    config = json.loads((rdir / "config.json").read_text())
+    assert config["demos"] == 10 and config["epochs"] == pytest.approx(200 * 64 / 1600)
+    assert config["collection"]["task_config"] == {"port_yaw_rad": 0} and "urdf_text" not in json.dumps(config)
+
+    cell = tables.aggregate(tables.load_runs(out), "success_rate")
+    half = T_975_1 * math.sqrt(((0.5 - 0.625) ** 2 + (0.75 - 0.625) ** 2) / 1) / math.sqrt(2)
+    assert cell["mean"] == pytest.approx(0.625) and cell["n_seeds"] == 2
+    assert cell["ci"] == pytest.approx([max(0.0, 0.625 - half), min(1.0, 0.625 + half)])
+    md, _, _ = tables.table1(tables.load_runs(out))
+    assert "| USB-C Mating | SR (%) | - | - | - | 62 [0, 100] |" in md
+
+    run2, ev2, _ = _lerobot_run(tmp_path, 2, 300, 0.5)  # the evaluation is of step 200, the run's last is 300
+    with pytest.raises(ValueError, match="not the run's last step 300"):
+        pack(run2, [log0], [0], ev0, [], "sata", 2, out, "cpu", "", "")
+    with pytest.raises(ValueError, match="method 'sata' seed 2, not 'vision_only' seed 2"):
+        pack(run2, [log0], [0], ev2, [], "vision_only", 2, out, "cpu", "", "")

@@ -1,0 +1,130 @@
+"""Packs one ``lerobot-train`` run and its ``sata eval`` JSONs into a benchmark folder's layout, so that
+``sata tables --out BENCH`` builds Table I, the failure table and the plots from it (and from nothing else).
+
+Runs trained by hand (``lerobot-train --policy.type=sata ...``, evaluated by ``sata eval --json``) then sit
+beside ``sata benchmark``'s own::
+
+    BENCH/runs/<task>/<method>/seed<k>/
+        config.json          what the run was: recipe, dataset, evaluation (and LeRobot's train_config)
+        eval.json            the evaluation the tables read: the one of the run's final step (--eval)
+        evals/<name>.json    every other evaluation of the run (other steps, blanked pads, more seeds)
+        loss.json            the loss curve, read from the training logs (resumed sessions in order)
+
+The checkpoint a table reports is fixed in advance (the run's last step), not chosen by any evaluation.
+
+    python -m sata.experiments.pack --run RUNDIR --logs RUN.log RUN.resume.log --eval E12k.json \
+        --starts 0 6000 --extra E6k.json E9k.json --method sata --seed 1 --out docs/results/usb_mate/plug_only
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+from pathlib import Path
+
+from sata.experiments.steps import parse_loss
+from sata.utils.io import atomic_write_json
+
+FORMAT = "sata-lerobot-run/1"
+# what the packed config keeps of the dataset's meta/sata.json (the expert, the task config, the seeds)
+COLLECTION_KEYS = ("task", "expert", "seed_start", "target_episodes", "failed", "collection_seeds", "commit")
+
+
+def read_loss(logs: list[Path], starts: list[int], log_freq: int) -> dict:
+    """The loss curve over the training sessions' logs (``starts``: the step each session began at)."""
+    text = ""
+    for log, start in zip(logs, starts, strict=True):
+        text += f"[sata benchmark] session start_step={start} log_freq={log_freq}\n"
+        text += log.read_text(errors="replace").replace("\r", "\n") + "\n"
+    return parse_loss(text)
+
+
+def pack(run: Path, logs: list[Path], starts: list[int], final_eval: Path, extra: list[Path], method: str,
+         seed: int, out: Path, preset: str, collect_command: str, train_command: str) -> Path:  # fmt: skip
+    """Writes ``out/runs/<task>/<method>/seed<seed>/``; returns that folder."""
+    train_cfg_path = run / "checkpoints" / "last" / "pretrained_model" / "train_config.json"
+    if not train_cfg_path.is_file():
+        raise FileNotFoundError(f"{run} has no checkpoints/last/pretrained_model/train_config.json: is it a "
+                                "lerobot-train output folder?")  # fmt: skip
+    train_cfg = json.loads(train_cfg_path.read_text())
+    ev = json.loads(final_eval.read_text())
+    policy = train_cfg["policy"]
+    if policy.get("method") != method or train_cfg["seed"] != seed:
+        raise ValueError(f"{train_cfg_path} is method {policy.get('method')!r} seed {train_cfg['seed']}, not "
+                         f"{method!r} seed {seed}")  # fmt: skip
+    step_dir = Path(ev["policy_path"]).parent.name  # <run>/checkpoints/<step>/pretrained_model
+    if not step_dir.isdigit() or int(step_dir) != train_cfg["steps"]:
+        raise ValueError(f"{final_eval} evaluates checkpoint {step_dir}, not the run's last step "
+                         f"{train_cfg['steps']}: the table's checkpoint is the final one")  # fmt: skip
+    root = Path(train_cfg["dataset"]["root"])
+    info = json.loads((root / "meta" / "info.json").read_text())
+    collection = json.loads((root / "meta" / "sata.json").read_text())
+    task = ev["task"]
+    frames, steps, batch = info["total_frames"], train_cfg["steps"], train_cfg["batch_size"]
+    config = {
+        "format": FORMAT,
+        "preset": preset,
+        "task": task,
+        "method": method,
+        "seed": seed,
+        "size": policy.get("size"),
+        "demos": info["total_episodes"],
+        "dataset_frames": frames,
+        "steps": steps,
+        "epochs": steps * batch / frames,
+        "batch_size": batch,
+        "lr": train_cfg["optimizer"]["lr"],
+        "eval_episodes": ev["episodes"],
+        "eval_seeds": ev["seeds"],
+        "eval_env_overrides": ev.get("env_overrides") or {},
+        "eval_inference": ev.get("inference"),
+        "collection": {
+            **{k: collection[k] for k in COLLECTION_KEYS if k in collection},
+            "task_config": collection.get("env", {}).get("task_config"),
+            "scene_revision": collection.get("env", {}).get("scene_revision"),
+        },
+        "collect_command": collect_command,
+        "train_command": train_command,
+        "train_config": train_cfg,
+    }
+    rdir = out / "runs" / task / method / f"seed{seed}"
+    rdir.mkdir(parents=True, exist_ok=True)
+    atomic_write_json(rdir / "config.json", config)
+    atomic_write_json(rdir / "eval.json", ev)
+    loss = read_loss(logs, starts, train_cfg["log_freq"])
+    atomic_write_json(rdir / "loss.json", {"key": f"{task}/{method}/seed{seed}", **loss})
+    if extra:
+        (rdir / "evals").mkdir(exist_ok=True)
+        for p in extra:
+            shutil.copyfile(p, rdir / "evals" / p.name)
+    return rdir
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--run", type=Path, required=True, help="lerobot-train's --output_dir")
+    ap.add_argument("--logs", type=Path, nargs="+", required=True, help="its logs, in training order")
+    ap.add_argument("--starts", type=int, nargs="+", help="the step each log's training session began at "
+                    "(default: 0 for one log; required with several)")  # fmt: skip
+    ap.add_argument("--eval", type=Path, required=True, help="sata eval --json of the final checkpoint")
+    ap.add_argument("--extra", type=Path, nargs="*", default=[], help="the run's other evaluation JSONs")
+    ap.add_argument("--method", required=True)
+    ap.add_argument("--seed", type=int, required=True)
+    ap.add_argument("--out", type=Path, required=True, help="the benchmark-layout folder")
+    ap.add_argument("--preset", default="cpu")
+    ap.add_argument("--collect-command", default="")
+    ap.add_argument("--train-command", default="")
+    a = ap.parse_args()
+    starts = a.starts or ([0] if len(a.logs) == 1 else None)
+    if starts is None:
+        ap.error("--starts is needed with several --logs: the step each training session began at")
+    if len(starts) != len(a.logs):
+        ap.error(f"--starts gives {len(starts)} steps for {len(a.logs)} --logs")
+    rdir = pack(a.run, a.logs, starts, a.eval, a.extra, a.method, a.seed, a.out, a.preset, a.collect_command,
+                a.train_command)  # fmt: skip
+    print(f"wrote {rdir}")
+
+
+if __name__ == "__main__":
+    main()
