@@ -274,3 +274,48 @@ def test_pack_lerobot_runs_into_the_benchmark_layout(tmp_path):
         pack(run2, [log0], [0], ev0, [], "sata", 2, out, "cpu", "", "")
     with pytest.raises(ValueError, match="method 'sata' seed 2, not 'vision_only' seed 2"):
         pack(run2, [log0], [0], ev2, [], "vision_only", 2, out, "cpu", "", "")
+
+
+def _eval_json(path: Path, run: Path, step: int, successes: list[bool], seed0: int = 1000000,
+               blank: list | None = None) -> Path:  # fmt: skip
+    """An evaluation of ``run``'s checkpoint at ``step`` with one record per episode (seeds from ``seed0``)."""
+    records = [{"seed": seed0 + i, "is_success": ok} for i, ok in enumerate(successes)]
+    path.write_text(json.dumps({
+        "task": "usb_mate", "policy_path": f"{run}/checkpoints/{step:06d}/pretrained_model",
+        "episodes": len(records), "success_rate": sum(successes) / len(records), "blank_tactile": blank,
+        "inference": {"n_action_steps": 1, "temporal_ensemble_coeff": 0.01}, "episode_records": records}))  # fmt: skip
+    return path
+
+
+def test_steps_table_pools_disjoint_seeds_and_separates_blanked_pads(tmp_path):
+    """Success against training steps from a packed run's evaluations: two halves of one checkpoint's
+    evaluation seeds pool into one cell, a repeat of seeds already counted adds nothing, the pads-blanked
+    evaluation gets its own row, and the mean row averages the seeds' rates at each step (by hand)."""
+    from sata.experiments.pack import pack
+
+    out = tmp_path / "bench"
+    log = tmp_path / "run.log"
+    log.write_text(_tracker("100", 0.9))
+    for seed, final in ((0, [True, True, False, False]), (1, [True, True, True, False])):
+        run, _, _ = _lerobot_run(tmp_path, seed, 200, 0.5)
+        ev = _eval_json(tmp_path / f"final{seed}.json", run, 200, final)
+        extra = []
+        if seed == 0:
+            d = tmp_path / "extra0"
+            d.mkdir()
+            extra = [_eval_json(d / "a.json", run, 100, [True, False]),  # seeds 1000000-1
+                     _eval_json(d / "b.json", run, 100, [False, False], seed0=1000002),  # seeds 1000002-3
+                     _eval_json(d / "c.json", run, 100, [True, True]),  # seeds 1000000-1 again: not counted
+                     _eval_json(d / "d.json", run, 200, [False, False, False, True], blank=[])]  # fmt: skip
+        pack(run, [log], [0], ev, extra, "sata", seed, out, "cpu", "", "")
+    md, rows, sources = tables.steps_table(tables.load_runs(out))
+    body = _md_rows(md)
+    assert body[0] == ["Method", "Seed", "100", "200"]
+    assert body[1:] == [["SaTA (Ours)", "0", "1/4", "2/4"], ["SaTA (Ours)", "1", "", "3/4"],
+                        ["SaTA (Ours)", "mean", "25 (1)", "62 (2)"],  # (2/4 + 3/4) / 2 = 62.5 %
+                        ["SaTA (Ours), pads blanked", "0", "", "1/4"],
+                        ["SaTA (Ours), pads blanked", "mean", "", "25 (1)"]]  # fmt: skip
+    by = {(r["metric"], r["method"]): r for r in rows}
+    assert by[("success_rate@step200", "sata")]["mean"] == "0.625"
+    assert sources["steps/usb_mate/success_rate@step100/sata"] == [
+        "runs/usb_mate/sata/seed0/evals/a.json", "runs/usb_mate/sata/seed0/evals/b.json"]  # fmt: skip

@@ -76,7 +76,7 @@ def pack(run: Path, logs: list[Path], starts: list[int], final_eval: Path, extra
         "batch_size": batch,
         "lr": train_cfg["optimizer"]["lr"],
         "eval_episodes": ev["episodes"],
-        "eval_seeds": ev["seeds"],
+        "eval_seeds": ev.get("seeds"),
         "eval_env_overrides": ev.get("env_overrides") or {},
         "eval_inference": ev.get("inference"),
         "collection": {

@@ -4,8 +4,9 @@ Reads ``<out>/runs/<task>/<method>/seed<k>/{config,eval,loss}.json`` (and ``<out
 ``<out>/tables/``: ``table1.md`` / ``.csv`` (per task SR / FC / Time of Vision-only, Tactile-Flat,
 Tactile-Global and SaTA, plus the average, laid out like the paper's Table I), ``table2.md`` / ``.csv`` (the
 ablation), ``transfer.md`` / ``.csv``, ``failures.md`` / ``.csv`` (how the episodes ended and the graded
-progress, per task and method), ``sources.json`` (every cell -> the JSON files it was computed from),
-``success_rate.png`` and ``loss.png``.
+progress, per task and method), ``steps.md`` / ``.csv`` (success against training steps, where a run keeps
+evaluations of other checkpoints under ``evals/``), ``sources.json`` (every cell -> the JSON files it was
+computed from), ``success_rate.png`` and ``loss.png``.
 
 Aggregation over seeds (each seed one run of ``eval_episodes`` episodes): a cell is the mean over seeds of
 the per-seed value. Its 95% interval is Student's t over the seeds when there are two or more, and with one
@@ -70,6 +71,9 @@ def load_runs(out: str | Path, experiment: str = "main") -> list[dict]:
         loss = d / "loss.json"
         if loss.exists():
             run["loss"] = json.loads(loss.read_text())
+        # Other evaluations of the run (other checkpoints, pads blanked, more episodes): the steps table.
+        run["other_evals"] = [{**json.loads(p.read_text()), "_source": p.relative_to(out).as_posix()}
+                              for p in sorted((d / "evals").glob("*.json"))]  # fmt: skip
         runs.append(run)
     return runs
 
@@ -332,6 +336,84 @@ def failure_table(runs: list[dict]) -> tuple[str, list[dict], dict]:
     return md, csv_rows, sources
 
 
+def _checkpoint_step(ev: dict) -> int | None:
+    """The training step of the checkpoint an evaluation rolled out (``.../<step>/pretrained_model``)."""
+    name = Path(str(ev.get("policy_path", ""))).parent.name
+    return int(name) if name.isdigit() else None
+
+
+def _outcomes(ev: dict) -> dict[int, bool]:
+    """evaluation seed -> success, from the episode records (or, without them, nothing)."""
+    return {int(r["seed"]): bool(r["is_success"]) for r in ev.get("episode_records") or []}
+
+
+def steps_table(runs: list[dict]) -> tuple[str, list[dict], dict]:
+    """(markdown, csv rows, sources) of success against training steps (the ladder's rung 2): every evaluation
+    of a run (``eval.json`` and ``evals/*.json``) by the step of its checkpoint, the pads as trained or blanked
+    (``--blank-tactile``), with the final evaluation's inference setting; evaluations of one checkpoint on
+    disjoint evaluation seeds are pooled. Cells: successes / episodes per seed; the mean row averages the
+    per-seed rates over the seeds evaluated at that step."""
+    groups = _group(runs)
+    md, csv_rows, sources = "## Success against training steps\n\n", [], {}
+    blocks = []
+    for task in _ordered_tasks(t for t, _ in groups):
+        methods = [m for m in METHOD_ORDER if (task, m) in groups] + sorted(
+            {m for t, m in groups if t == task} - set(METHOD_ORDER)
+        )
+        for m in methods:
+            for blanked in (False, True):
+                per_seed: dict[int, dict[int, tuple[dict[int, bool], list[str]]]] = {}
+                for r in groups[(task, m)]:
+                    final = r["evals"]["eval"]
+                    evs = [{**final, "_source": f"{r['dir']}/eval.json"}, *r.get("other_evals", [])]
+                    for ev in evs:
+                        step = _checkpoint_step(ev)
+                        if (step is None or (ev.get("blank_tactile") is not None) != blanked
+                                or ev.get("inference") != final.get("inference")):  # fmt: skip
+                            continue
+                        outcomes, srcs = per_seed.setdefault(r["seed"], {}).setdefault(step, ({}, []))
+                        new = {k: v for k, v in _outcomes(ev).items() if k not in outcomes}
+                        if new:
+                            outcomes.update(new)
+                            srcs.append(ev["_source"])
+                if per_seed:
+                    blocks.append((task, m, blanked, per_seed))
+    if not blocks:
+        return md + "No evaluations of saved checkpoints.\n", csv_rows, sources
+    for task in _ordered_tasks({b[0] for b in blocks}):
+        tb = [b for b in blocks if b[0] == task]
+        steps = sorted({s for b in tb for ps in b[3].values() for s in ps})
+        rows = []
+        for _, m, blanked, per_seed in tb:
+            name = METHOD_NAMES.get(m, m) + (", pads blanked" if blanked else "")
+            for seed in sorted(per_seed):
+                row = [name, str(seed)]
+                for s in steps:
+                    o = per_seed[seed].get(s, ({}, []))[0]
+                    row.append(f"{sum(o.values())}/{len(o)}" if o else "")
+                rows.append(row)
+            row = [name, "mean"]
+            for s in steps:
+                rates = [sum(ps[s][0].values()) / len(ps[s][0]) for ps in per_seed.values() if ps.get(s, ({},))[0]]
+                srcs = sorted(x for ps in per_seed.values() if s in ps for x in ps[s][1])
+                cell = {"mean": sum(rates) / len(rates) if rates else math.nan, "ci": [math.nan, math.nan],
+                        "n_seeds": len(rates), "seeds": sorted(k for k, ps in per_seed.items() if s in ps),
+                        "episodes": sum(len(ps[s][0]) for ps in per_seed.values() if s in ps), "sources": srcs,
+                        "ci_kind": None}  # fmt: skip
+                text = "" if not rates else f"{100 * cell['mean']:.0f} ({len(rates)})"
+                row.append(text)
+                metric = f"success_rate@step{s}" + ("+blanked" if blanked else "")
+                csv_rows.append(_csv_row("steps", task, metric, m, cell, text))
+                sources[f"steps/{task}/{metric}/{m}"] = srcs
+            rows.append(row)
+        md += f"### {TASK_NAMES.get(task, task)}\n\n" + _markdown(
+            ["Method", "Seed", *(f"{s:,}" for s in steps)], rows, ["---", "---"] + ["---:"] * len(steps)
+        ) + "\n"  # fmt: skip
+    md += ("Cells: successes / evaluation episodes of each training seed's checkpoint at that step; `mean`: "
+           "the per-seed success rates (%) averaged over the seeds evaluated there (their number in brackets).\n")
+    return md, csv_rows, sources
+
+
 # ------------------------------------------------------------------------------------------------
 # plots
 
@@ -427,6 +509,7 @@ def build(out: str | Path, plots: bool = True) -> dict:
         ("table2", table2(main), main),
         ("transfer", transfer_table(transfer), transfer),
         ("failures", failure_table(main), main),
+        ("steps", steps_table(main), [r for r in main if r.get("other_evals")]),
     ):
         if not have and name != "table1":
             continue
