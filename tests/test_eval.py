@@ -279,3 +279,35 @@ def test_blank_tactile_gives_the_policy_the_no_contact_reading(act_checkpoint, m
     assert len({json.dumps(k, sort_keys=True) for k in keys}) == 3
     with pytest.raises(ValueError, match=r"'pinky_tactile'.*its sensor links: .*thumb_tactile"):
         evaluate(out, "usb_insert", 1, env_overrides=overrides, blank_tactile=["pinky_tactile"])
+
+
+def test_select_chooses_on_validation_seeds_and_reports_on_evaluation_seeds(act_checkpoint, tmp_path, monkeypatch):
+    """``sata select`` on a real checkpoint: its validation rollouts run on validation seeds, the chosen step's
+    test rollouts on evaluation seeds, the two share no initial state, and a second call reuses the files."""
+    import json
+
+    from sata.cli import main
+    from sata.eval import rollout
+
+    _, out = act_checkpoint
+    sel = tmp_path / "sel"
+    assert main(["select", "--run", str(out), "--task", "usb_insert", "--out", str(sel), "--episodes", "2",
+                 "--test-episodes", "1", "--env", "episode_s=0.2"]) == 0  # fmt: skip
+    report = json.loads((sel / "select.json").read_text())
+    assert report["chosen_step"] == 2 and [r["step"] for r in report["validation"]] == [2]
+    val = json.loads((sel / "validation_step2.json").read_text())
+    test = json.loads((sel / report["test_source"]).read_text())
+    assert val["seed_range"] == "validation" and test["seed_range"] == "evaluation"
+    assert [seed_kind(r["seed"]) for r in val["episode_records"]] == ["validation"] * 2
+    assert [seed_kind(r["seed"]) for r in test["episode_records"]] == ["evaluation"]
+    assert test["policy_path"].endswith("checkpoints/000002/pretrained_model")
+
+    def no_rollouts(*args, **kwargs):
+        raise AssertionError("rolled out again")
+
+    monkeypatch.setattr(rollout, "evaluate", no_rollouts)
+    assert main(["select", "--run", str(out), "--task", "usb_insert", "--out", str(sel), "--episodes", "2",
+                 "--test-episodes", "1", "--env", "episode_s=0.2"]) == 0  # fmt: skip
+    # The files hold 2 validation episodes, not 3: said, not reused.
+    assert main(["select", "--run", str(out), "--task", "usb_insert", "--out", str(sel), "--episodes", "3",
+                 "--test-episodes", "1"]) == 2  # fmt: skip

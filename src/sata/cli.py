@@ -329,6 +329,9 @@ def _eval_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--collection-seeds", action="store_true",
                    help="roll out on the collection (training) seeds instead: how well the policy reproduces its "
                         "own demonstrations' initial states (a diagnostic, not a result)")  # fmt: skip
+    p.add_argument("--validation-seeds", action="store_true",
+                   help="roll out on the validation seeds instead (those that choose among checkpoints, "
+                        "`sata select`; never a reported result)")  # fmt: skip
     p.add_argument("--workers", type=int, default=1, help="processes (one policy and environment each)")
     p.add_argument("--json", help="write the summary and per-episode records here (atomically)")
     p.add_argument("--video", metavar="DIR", help="write mp4s (cameras + tactile) of the first episodes here")
@@ -363,6 +366,10 @@ def _run_eval(args: argparse.Namespace) -> int:
     if error:
         print(f"error: {error}", file=sys.stderr)
         return 2
+    if args.collection_seeds and args.validation_seeds:
+        print("error: --collection-seeds and --validation-seeds exclude each other", file=sys.stderr)
+        return 2
+    seed_range = "collection" if args.collection_seeds else "validation" if args.validation_seeds else "evaluation"
     from sata.eval.progress import progress_path_for
 
     # With --json, finished episodes are kept beside it until it is written: an interrupted run resumes.
@@ -370,7 +377,7 @@ def _run_eval(args: argparse.Namespace) -> int:
     try:
         result = evaluate(args.policy, args.task, args.episodes, workers=args.workers, seed_start=args.seed_start,
                           video_dir=args.video, n_videos=args.videos, device=args.device, inference=inference,
-                          seed_range="collection" if args.collection_seeds else "evaluation",
+                          seed_range=seed_range,
                           progress_path=progress, blank_tactile=args.blank_tactile,
                           env_overrides=dict(args.env) or None)  # fmt: skip
     except (FileNotFoundError, ValueError) as e:  # a bad checkpoint or argument: one line, no traceback
@@ -386,6 +393,49 @@ def _run_eval(args: argparse.Namespace) -> int:
 
         print(f"wrote {atomic_write_json(args.json, result)}")
         progress.unlink(missing_ok=True)
+    return 0
+
+
+# ------------------------------------------------------------------------------------------------
+# sata select (a run's checkpoint chosen by validation rollouts; sata.eval.select)
+
+
+def _select_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--run", required=True, help="a lerobot-train output folder (its checkpoints/<step>/)")
+    p.add_argument("--task", required=True, help="a registered task (sata.envs.TASKS)")
+    p.add_argument("--out", required=True, help="folder for validation_step<N>.json, test_step<N>.json, select.json")
+    p.add_argument("--episodes", type=int, default=20, help="validation episodes per checkpoint")
+    p.add_argument("--test-episodes", type=int, default=40, help="evaluation episodes of the chosen checkpoint")
+    p.add_argument("--steps", type=int, nargs="+", help="only these checkpoints (default: every intact one)")
+    p.add_argument("--workers", type=int, default=1, help="processes (one policy and environment each)")
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--n-action-steps", type=int, help="actions of each chunk run open loop (default: the checkpoint's)")
+    p.add_argument("--temporal-ensemble", type=float, metavar="M", help="temporal ensembling coefficient (ACT: 0.01)")
+    p.add_argument("--env", type=_env_override, action="append", default=[], metavar="KEY=VALUE",
+                   help="a field of the task's config at evaluation (repeatable)")  # fmt: skip
+
+
+def _run_select(args: argparse.Namespace) -> int:
+    if _report_unknown_task(args.task):
+        return 2
+    from sata.eval.rollout import inference_settings
+    from sata.eval.select import select_checkpoint
+
+    try:
+        inference = inference_settings(args.n_action_steps, args.temporal_ensemble)
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    if error := _check_env_overrides(args.task, dict(args.env)):
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    try:
+        select_checkpoint(args.run, args.task, args.out, validation_episodes=args.episodes,
+                          test_episodes=args.test_episodes, steps=args.steps, inference=inference,
+                          env_overrides=dict(args.env) or None, workers=args.workers, device=args.device)  # fmt: skip
+    except (FileNotFoundError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     return 0
 
 
@@ -805,6 +855,8 @@ COMMANDS: dict[str, Command] = {
         _eval_arguments,
         _run_eval,
     ),
+    "select": Command("choose a run's checkpoint by rollouts on validation seeds, then evaluate it on evaluation "
+                      "seeds", _select_arguments, _run_select),
     "collect": Command("record expert episodes of a task into a LeRobot dataset", _collect_arguments, _run_collect),
     "render": Command("roll the expert of a task once and write an mp4", _render_arguments, _run_render),
     **COMMANDS_EXPERIMENTS,

@@ -1,15 +1,19 @@
-"""Disjoint seed ranges: episodes recorded for training and episodes rolled out for evaluation never share an
-initial state (``../shared/notes/style.md`` item 7).
+"""Disjoint seed ranges: episodes recorded for training, episodes rolled out to choose a checkpoint and
+episodes rolled out for the reported evaluation never share an initial state (``../shared/notes/style.md``
+item 7).
 
-Collection uses seeds ``[0, EVALUATION_SEED_START)``, evaluation ``[EVALUATION_SEED_START, SEED_LIMIT)``. A
-request for ``n`` seeds from ``start`` is an offset inside its range; one that would run past the range's end
-is an error instead of silently wrapping into the other range.
+Collection uses seeds ``[0, EVALUATION_SEED_START)``, evaluation ``[EVALUATION_SEED_START,
+VALIDATION_SEED_START)``, validation (checkpoint selection, ``sata select``) ``[VALIDATION_SEED_START,
+SEED_LIMIT)``. A request for ``n`` seeds from ``start`` is an offset inside its range; one that would run past
+the range's end is an error instead of silently wrapping into the next range.
 """
 
 from __future__ import annotations
 
 COLLECTION_SEED_START = 0
 EVALUATION_SEED_START = 1_000_000
+# Rollouts that choose among a run's checkpoints: never the seeds its reported evaluation uses.
+VALIDATION_SEED_START = 1_000_000_000
 SEED_LIMIT = 2**31 - 1  # gymnasium/numpy seeds must fit a non-negative int32 for some backends
 
 
@@ -38,14 +42,21 @@ def collection_seeds(n: int, start: int = 0) -> range:
 
 def evaluation_seeds(n: int, start: int = 0) -> range:
     """Seeds ``EVALUATION_SEED_START + start ..`` of the evaluation range (policy rollouts)."""
-    return _seeds("evaluation", EVALUATION_SEED_START, SEED_LIMIT, n, start)
+    return _seeds("evaluation", EVALUATION_SEED_START, VALIDATION_SEED_START, n, start)
+
+
+def validation_seeds(n: int, start: int = 0) -> range:
+    """Seeds ``VALIDATION_SEED_START + start ..`` of the validation range (rollouts that choose a checkpoint)."""
+    return _seeds("validation", VALIDATION_SEED_START, SEED_LIMIT, n, start)
 
 
 def seed_kind(seed: int) -> str:
-    """'collection' or 'evaluation': the range ``seed`` belongs to."""
+    """'collection', 'evaluation' or 'validation': the range ``seed`` belongs to."""
     if not 0 <= seed < SEED_LIMIT:
         raise SeedRangeError(f"seed {seed} is outside [0, {SEED_LIMIT})")
-    return "collection" if seed < EVALUATION_SEED_START else "evaluation"
+    if seed < EVALUATION_SEED_START:
+        return "collection"
+    return "evaluation" if seed < VALIDATION_SEED_START else "validation"
 
 
 def check_collection_seed(seed: int) -> int:

@@ -288,17 +288,19 @@ def evaluate(
     """Rolls the policy out on ``episodes`` evaluation seeds; returns the summary and per-episode records.
     ``inference``: ``inference_settings(...)`` overrides of the checkpoint's chunk execution. ``seed_range``
     "collection" rolls out on the collection seeds instead (the initial states demonstrations are recorded
-    from): a diagnostic of how well a policy reproduces its own training episodes, never a result.
+    from): a diagnostic of how well a policy reproduces its own training episodes, never a result; "validation"
+    rolls out on the validation seeds, which choose among a run's checkpoints (``sata.eval.select``) and so are
+    never the seeds of a reported result.
     ``progress_path``: a JSON-lines file that keeps each finished episode (``sata.eval.progress``); episodes
     already in it for the same checkpoint, seeds and settings are not run again (``resumed_episodes``). The
     caller removes it once the result is written. ``blank_tactile``: a sensor ablation, the tactile links whose
     images the policy is given as the no-contact reading every step (an empty list: every pad), to measure
     what touch contributes in closed loop; ``None`` (default) gives the policy every reading."""
-    from sata.data.seeds import collection_seeds, evaluation_seeds
+    from sata.data.seeds import collection_seeds, evaluation_seeds, validation_seeds
     from sata.envs import task_class
 
     task_class(task)  # an unknown task lists the known ones
-    ranges = {"evaluation": evaluation_seeds, "collection": collection_seeds}
+    ranges = {"evaluation": evaluation_seeds, "collection": collection_seeds, "validation": validation_seeds}
     if seed_range not in ranges:
         raise ValueError(f"unknown seed_range {seed_range!r}; known: {', '.join(ranges)}")
     if episodes < 1:
@@ -371,6 +373,7 @@ def format_summary(result: dict) -> str:
             + (f"  progress {result['progress']:.2f}" if "progress" in result else "")
             + (f"  [inference {_inference_text(result['inference'])}]" if result.get("inference") else "")
             + ("  [collection seeds: a diagnostic]" if result.get("seed_range") == "collection" else "")
+            + ("  [validation seeds]" if result.get("seed_range") == "validation" else "")
             + (f"  [tactile blanked: {', '.join(result['blank_tactile']) or 'every pad'}]"
                if result.get("blank_tactile") is not None else ""))  # fmt: skip
 

@@ -10,7 +10,8 @@ beside ``sata benchmark``'s own::
         evals/<name>.json    every other evaluation of the run (other steps, blanked pads, more seeds)
         loss.json            the loss curve, read from the training logs (resumed sessions in order)
 
-The checkpoint a table reports is fixed in advance (the run's last step), not chosen by any evaluation.
+The checkpoint a table reports is fixed in advance (the run's last step), or chosen by ``sata select`` on
+validation seeds (``--selection``), never by the evaluation it reports.
 
     python -m sata.experiments.pack --run RUNDIR --logs RUN.log RUN.resume.log --eval E12k.json \
         --starts 0 6000 --extra E6k.json E9k.json --method sata --seed 1 --out docs/results/usb_mate/plug_only
@@ -41,8 +42,11 @@ def read_loss(logs: list[Path], starts: list[int], log_freq: int) -> dict:
 
 
 def pack(run: Path, logs: list[Path], starts: list[int], final_eval: Path, extra: list[Path], method: str,
-         seed: int, out: Path, preset: str, collect_command: str, train_command: str) -> Path:  # fmt: skip
-    """Writes ``out/runs/<task>/<method>/seed<seed>/``; returns that folder."""
+         seed: int, out: Path, preset: str, collect_command: str, train_command: str,
+         selection: Path | None = None) -> Path:  # fmt: skip
+    """Writes ``out/runs/<task>/<method>/seed<seed>/``; returns that folder. ``selection``: a ``sata select``
+    report (``select.json``); the evaluation is then of the checkpoint it chose, and the report and its
+    validation rollouts go to ``selection/``."""
     train_cfg_path = run / "checkpoints" / "last" / "pretrained_model" / "train_config.json"
     if not train_cfg_path.is_file():
         raise FileNotFoundError(f"{run} has no checkpoints/last/pretrained_model/train_config.json: is it a "
@@ -54,9 +58,17 @@ def pack(run: Path, logs: list[Path], starts: list[int], final_eval: Path, extra
         raise ValueError(f"{train_cfg_path} is method {policy.get('method')!r} seed {train_cfg['seed']}, not "
                          f"{method!r} seed {seed}")  # fmt: skip
     step_dir = Path(ev["policy_path"]).parent.name  # <run>/checkpoints/<step>/pretrained_model
-    if not step_dir.isdigit() or int(step_dir) != train_cfg["steps"]:
+    report = json.loads(selection.read_text()) if selection is not None else None
+    if report is None and (not step_dir.isdigit() or int(step_dir) != train_cfg["steps"]):
         raise ValueError(f"{final_eval} evaluates checkpoint {step_dir}, not the run's last step "
-                         f"{train_cfg['steps']}: the table's checkpoint is the final one")  # fmt: skip
+                         f"{train_cfg['steps']}: without --selection the table's checkpoint is the final one")
+    if report is not None:
+        if not step_dir.isdigit() or int(step_dir) != report["chosen_step"]:
+            raise ValueError(f"{final_eval} evaluates checkpoint {step_dir}, but {selection} chose step "
+                             f"{report['chosen_step']}")  # fmt: skip
+        if ev.get("seed_range", "evaluation") != "evaluation":
+            raise ValueError(f"{final_eval} ran on {ev.get('seed_range')} seeds; a reported result runs on "
+                             "evaluation seeds")  # fmt: skip
     root = Path(train_cfg["dataset"]["root"])
     info = json.loads((root / "meta" / "info.json").read_text())
     collection = json.loads((root / "meta" / "sata.json").read_text())
@@ -86,6 +98,9 @@ def pack(run: Path, logs: list[Path], starts: list[int], final_eval: Path, extra
         },
         "collect_command": collect_command,
         "train_command": train_command,
+        "checkpoint": ("chosen by validation rollouts (selection/select.json: " + report["rule"] + ")"
+                       if report else "the last step, fixed in advance"),
+        "checkpoint_step": int(step_dir),
         "train_config": train_cfg,
     }
     rdir = out / "runs" / task / method / f"seed{seed}"
@@ -98,6 +113,11 @@ def pack(run: Path, logs: list[Path], starts: list[int], final_eval: Path, extra
         (rdir / "evals").mkdir(exist_ok=True)
         for p in extra:
             shutil.copyfile(p, rdir / "evals" / p.name)
+    if report is not None:
+        (rdir / "selection").mkdir(exist_ok=True)
+        shutil.copyfile(selection, rdir / "selection" / "select.json")
+        for row in report["validation"]:
+            shutil.copyfile(selection.parent / row["source"], rdir / "selection" / row["source"])
     return rdir
 
 
@@ -107,7 +127,9 @@ def main() -> None:
     ap.add_argument("--logs", type=Path, nargs="+", required=True, help="its logs, in training order")
     ap.add_argument("--starts", type=int, nargs="+", help="the step each log's training session began at "
                     "(default: 0 for one log; required with several)")  # fmt: skip
-    ap.add_argument("--eval", type=Path, required=True, help="sata eval --json of the final checkpoint")
+    ap.add_argument("--eval", type=Path, required=True, help="sata eval --json of the final checkpoint (or, with "
+                    "--selection, of the chosen one)")  # fmt: skip
+    ap.add_argument("--selection", type=Path, help="sata select's select.json (its validation files beside it)")
     ap.add_argument("--extra", type=Path, nargs="*", default=[], help="the run's other evaluation JSONs")
     ap.add_argument("--method", required=True)
     ap.add_argument("--seed", type=int, required=True)
@@ -122,7 +144,7 @@ def main() -> None:
     if len(starts) != len(a.logs):
         ap.error(f"--starts gives {len(starts)} steps for {len(a.logs)} --logs")
     rdir = pack(a.run, a.logs, starts, a.eval, a.extra, a.method, a.seed, a.out, a.preset, a.collect_command,
-                a.train_command)  # fmt: skip
+                a.train_command, a.selection)  # fmt: skip
     print(f"wrote {rdir}")
 
 

@@ -350,8 +350,8 @@ def _outcomes(ev: dict) -> dict[int, bool]:
 def steps_table(runs: list[dict]) -> tuple[str, list[dict], dict]:
     """(markdown, csv rows, sources) of success against training steps (the ladder's rung 2): every evaluation
     of a run (``eval.json`` and ``evals/*.json``) by the step of its checkpoint, the pads as trained or blanked
-    (``--blank-tactile``), with the final evaluation's inference setting; evaluations of one checkpoint on
-    disjoint evaluation seeds are pooled. Cells: successes / episodes per seed; the mean row averages the
+    (``--blank-tactile``), with the final evaluation's inference setting and seed range; evaluations of one
+    checkpoint on disjoint evaluation seeds are pooled. Cells: successes / episodes per seed; the mean row averages the
     per-seed rates over the seeds evaluated at that step."""
     groups = _group(runs)
     md, csv_rows, sources = "## Success against training steps\n\n", [], {}
@@ -369,7 +369,8 @@ def steps_table(runs: list[dict]) -> tuple[str, list[dict], dict]:
                     for ev in evs:
                         step = _checkpoint_step(ev)
                         if (step is None or (ev.get("blank_tactile") is not None) != blanked
-                                or ev.get("inference") != final.get("inference")):  # fmt: skip
+                                or ev.get("inference") != final.get("inference")
+                                or ev.get("seed_range") != final.get("seed_range")):  # fmt: skip
                             continue
                         outcomes, srcs = per_seed.setdefault(r["seed"], {}).setdefault(step, ({}, []))
                         new = {k: v for k, v in _outcomes(ev).items() if k not in outcomes}
