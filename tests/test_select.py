@@ -95,5 +95,8 @@ def test_select_checkpoint_validates_every_intact_checkpoint_and_tests_the_chose
         select_checkpoint(train, "usb_insert", tmp_path / "sel", steps=[7500], print_fn=lambda s: None)
     with pytest.raises(ValueError, match="holds 20 episodes on validation seeds, not 10 validation ones"):
         select_checkpoint(train, "usb_insert", tmp_path / "sel", validation_episodes=10, print_fn=lambda s: None)
+    with pytest.raises(ValueError, match="rolled out with other temporal_ensemble_coeff than asked for now"):
+        select_checkpoint(train, "usb_insert", tmp_path / "sel", inference={"temporal_ensemble_coeff": 0.02},
+                          print_fn=lambda s: None)  # fmt: skip
     with pytest.raises(FileNotFoundError, match="no intact checkpoints"):
         select_checkpoint(tmp_path / "nothing", "usb_insert", tmp_path / "sel2", print_fn=lambda s: None)

@@ -82,6 +82,13 @@ def select_checkpoint(
                 have = f"{result.get('episodes')} episodes on {result.get('seed_range')} seeds"
                 raise ValueError(f"{dest} holds {have}, not {episodes} {seed_range} ones: delete it, or ask for "
                                  "what it holds")  # fmt: skip
+            ran = result.get("inference") or {}
+            differs = [k for k, v in (inference or {}).items() if ran.get(k) != v]
+            differs += ["env_overrides"] if (result.get("env_overrides") or {}) != (env_overrides or {}) else []
+            differs += ["policy_path"] if Path(result.get("policy_path", "")).resolve() != path.resolve() else []
+            if differs:
+                raise ValueError(f"{dest} was rolled out with other {', '.join(differs)} than asked for now: delete "
+                                 "it, or use another --out")  # fmt: skip
             return result
         progress = progress_path_for(dest)  # an interrupted evaluation resumes from its finished episodes
         result = evaluate(path, task, episodes, workers=workers, device=device, inference=inference,
