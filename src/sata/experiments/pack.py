@@ -138,6 +138,9 @@ def main() -> None:
     ap.add_argument("--collect-command", default="")
     ap.add_argument("--train-command", default="")
     a = ap.parse_args()
+    missing = [str(p) for p in [*a.logs, a.eval, *a.extra, *([a.selection] if a.selection else [])] if not p.is_file()]
+    if missing:
+        ap.error(f"no such file: {', '.join(missing)}")
     starts = a.starts or ([0] if len(a.logs) == 1 else None)
     if starts is None:
         ap.error("--starts is needed with several --logs: the step each training session began at")
