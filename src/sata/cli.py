@@ -352,19 +352,29 @@ def _eval_arguments(p: argparse.ArgumentParser) -> None:
                         "every pad), to measure what touch contributes in closed loop")  # fmt: skip
 
 
-def _run_eval(args: argparse.Namespace) -> int:
-    if _report_unknown_task(args.task):
-        return 2
-    from sata.eval.rollout import evaluate, format_summary, inference_settings
+def _rollout_settings(args: argparse.Namespace) -> dict | None:
+    """The inference overrides of ``--n-action-steps`` / ``--temporal-ensemble``, with ``--env`` checked against
+    the task's config; None (the error printed) when either is wrong."""
+    from sata.eval.rollout import inference_settings
 
     try:
         inference = inference_settings(args.n_action_steps, args.temporal_ensemble)
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
-        return 2
-    error = _check_env_overrides(args.task, dict(args.env))
-    if error:
+        return None
+    if error := _check_env_overrides(args.task, dict(args.env)):
         print(f"error: {error}", file=sys.stderr)
+        return None
+    return inference
+
+
+def _run_eval(args: argparse.Namespace) -> int:
+    if _report_unknown_task(args.task):
+        return 2
+    from sata.eval.rollout import evaluate, format_summary
+
+    inference = _rollout_settings(args)
+    if inference is None:
         return 2
     if args.collection_seeds and args.validation_seeds:
         print("error: --collection-seeds and --validation-seeds exclude each other", file=sys.stderr)
@@ -418,16 +428,10 @@ def _select_arguments(p: argparse.ArgumentParser) -> None:
 def _run_select(args: argparse.Namespace) -> int:
     if _report_unknown_task(args.task):
         return 2
-    from sata.eval.rollout import inference_settings
     from sata.eval.select import select_checkpoint
 
-    try:
-        inference = inference_settings(args.n_action_steps, args.temporal_ensemble)
-    except ValueError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    if error := _check_env_overrides(args.task, dict(args.env)):
-        print(f"error: {error}", file=sys.stderr)
+    inference = _rollout_settings(args)
+    if inference is None:
         return 2
     try:
         select_checkpoint(args.run, args.task, args.out, validation_episodes=args.episodes,
