@@ -6,6 +6,7 @@ as ``--policy.type=sata``; ``--policy.method`` picks the method and ``--policy.s
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass, field, fields
 
 import torch
@@ -13,6 +14,8 @@ from lerobot.configs import NormalizationMode, PreTrainedConfig
 from lerobot.configs.types import FeatureType
 from lerobot.optim import AdamConfig
 from lerobot.optim.optimizers import OptimizerConfig
+from lerobot.optim.schedulers import LRSchedulerConfig
+from torch.optim.lr_scheduler import LambdaLR
 
 
 @OptimizerConfig.register_subclass("sata_adam")
@@ -34,6 +37,35 @@ class FusedAdamConfig(AdamConfig):
         if fused is None:
             fused = bool(tensors) and all(t.device.type in ("cpu", "cuda") and t.is_floating_point() for t in tensors)
         return torch.optim.Adam(params, **kwargs, fused=fused)
+
+
+@LRSchedulerConfig.register_subclass("sata_cosine")
+@dataclass
+class CosineToFinalSchedulerConfig(LRSchedulerConfig):
+    """Linear warm-up over ``num_warmup_steps``, then a half cosine from the optimizer's lr down to
+    ``final_lr`` exactly at the run's last step (``lerobot-train --steps``), whatever that number is.
+
+    LeRobot's ``cosine_decay_with_warmup`` needs its decay length in advance and rescales the warm-up when a run
+    is shorter; this one always ends at the last step. Resuming a run with a larger ``--steps`` than it started
+    with changes the schedule from that step on (the step count is all the schedule stores).
+    """
+
+    num_warmup_steps: int | None = 0
+    peak_lr: float = 1e-4  # the optimizer's lr (set from SataConfig.optimizer_lr by the preset)
+    final_lr: float = 1e-5
+
+    def build(self, optimizer: torch.optim.Optimizer, num_training_steps: int) -> LambdaLR:
+        warmup = int(self.num_warmup_steps or 0)
+        total = max(int(num_training_steps), warmup + 1)
+        floor = self.final_lr / self.peak_lr
+
+        def factor(step: int) -> float:  # multiplies the optimizer's lr (= peak_lr)
+            if step < warmup:
+                return (step + 1) / (warmup + 1)
+            progress = min(step - warmup, total - 1 - warmup) / max(total - 1 - warmup, 1)  # 0 .. 1
+            return floor + (1.0 - floor) * 0.5 * (1.0 + math.cos(math.pi * progress))
+
+        return LambdaLR(optimizer, factor, -1)
 
 
 # method -> the fields it sets. Every method shares the transformer; only the input representation differs.
@@ -268,6 +300,13 @@ class SataConfig(PreTrainedConfig):
     # The preset optimizer (``sata_adam``, FusedAdamConfig) with torch's fused Adam kernel: None where the device
     # has one (CPU, CUDA), False for the Python loop (LeRobot's ``adam``). Speed only.
     optimizer_fused: bool | None = None
+    # Learning-rate schedule of the preset: "constant" (the paper's Adam at 1e-4, no schedule) or "cosine"
+    # (``sata_cosine``: ``lr_warmup_steps`` of linear warm-up, then a half cosine to ``lr_final`` at the run's
+    # last step). A constant lr leaves success swinging between checkpoints 1,500 steps apart while the loss is
+    # flat (docs/results.md, session 18); decaying it is the usual remedy.
+    lr_schedule: str = "constant"
+    lr_warmup_steps: int = 0
+    lr_final: float = 1e-5
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -302,6 +341,11 @@ class SataConfig(PreTrainedConfig):
         _choose("tactile_backbone", self.tactile_backbone, BACKBONES)
         _choose("pose_rotation", self.pose_rotation, ("rotvec", "rot6d"))
         _choose("cpu_dtype", self.cpu_dtype, ("float32", "bfloat16", "auto"))
+        _choose("lr_schedule", self.lr_schedule, ("constant", "cosine"))
+        if self.lr_warmup_steps < 0:
+            raise ValueError(f"lr_warmup_steps={self.lr_warmup_steps}: expected >= 0")
+        if not 0 < self.lr_final <= self.optimizer_lr:
+            raise ValueError(f"lr_final={self.lr_final}: expected in (0, optimizer_lr={self.optimizer_lr}]")
         if self.camera_keypoints < 0:
             raise ValueError(f"camera_keypoints={self.camera_keypoints}: expected 0 (grid tokens) or a count")
         if self.camera_pool < 0:
@@ -410,8 +454,11 @@ class SataConfig(PreTrainedConfig):
         return FusedAdamConfig(lr=self.optimizer_lr, weight_decay=self.optimizer_weight_decay,
                                fused=self.optimizer_fused)  # fmt: skip
 
-    def get_scheduler_preset(self) -> None:
-        return None
+    def get_scheduler_preset(self) -> CosineToFinalSchedulerConfig | None:
+        if self.lr_schedule == "constant":
+            return None
+        return CosineToFinalSchedulerConfig(num_warmup_steps=self.lr_warmup_steps, peak_lr=self.optimizer_lr,
+                                            final_lr=self.lr_final)  # fmt: skip
 
     @property
     def observation_delta_indices(self) -> None:
