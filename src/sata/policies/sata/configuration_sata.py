@@ -307,6 +307,9 @@ class SataConfig(PreTrainedConfig):
     lr_schedule: str = "constant"
     lr_warmup_steps: int = 0
     lr_final: float = 1e-5
+    # Exponential moving average of the weights for inference (diffusion_policy keeps one, decay up to 0.9999):
+    # 0 = off; e.g. 0.999 averages over about the last 1,000 steps. Warm-up: min(ema_decay, (1+n)/(10+n)).
+    ema_decay: float = 0.0
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -342,6 +345,8 @@ class SataConfig(PreTrainedConfig):
         _choose("pose_rotation", self.pose_rotation, ("rotvec", "rot6d"))
         _choose("cpu_dtype", self.cpu_dtype, ("float32", "bfloat16", "auto"))
         _choose("lr_schedule", self.lr_schedule, ("constant", "cosine"))
+        if not 0 <= self.ema_decay < 1:
+            raise ValueError(f"ema_decay={self.ema_decay}: expected 0 (off) or in (0, 1)")
         if self.lr_warmup_steps < 0:
             raise ValueError(f"lr_warmup_steps={self.lr_warmup_steps}: expected >= 0")
         if not 0 < self.lr_final <= self.optimizer_lr:

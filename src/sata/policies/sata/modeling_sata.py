@@ -9,6 +9,7 @@ queries). The transformer layers are LeRobot's ACT layers (``lerobot.policies.ac
 
 from __future__ import annotations
 
+import copy
 import functools
 import math
 from collections import deque
@@ -572,12 +573,46 @@ class SataPolicy(PreTrainedPolicy):
             # joint held at a constant target keeps the absolute prediction (its offset would be its deflection
             # divided by a floored std: a large number to cancel).
             self.model.residual_mask.copy_((raw_std > 10 * config.normalization_std_floor).float())
+        # Exponential moving average of the weights (diffusion_policy's EMA), off unless config.ema_decay > 0:
+        # ``update()`` (lerobot-train calls it after every optimizer step) moves it towards the trained weights,
+        # inference runs it, and it is saved with them (``model_ema.*``, ``ema_updates``), so a checkpoint is
+        # evaluated with its averaged weights and a resumed run continues the average.
+        self.model_ema: SataModel | None = None
+        if config.ema_decay > 0:
+            # The config and the kinematics are shared (memo), not copied: only tensors are averaged.
+            self.model_ema = copy.deepcopy(self.model, memo={id(config): config, id(self.model.kinematics):
+                                                             self.model.kinematics}).requires_grad_(False)  # fmt: skip
+            self.register_buffer("ema_updates", torch.zeros((), dtype=torch.long))
         if config.temporal_ensemble_coeff is not None:
             self.temporal_ensembler = ACTTemporalEnsembler(config.temporal_ensemble_coeff, config.chunk_size)
         self.reset()
 
     def get_optim_params(self):
-        return self.parameters()
+        return self.model.parameters()  # not model_ema's
+
+    def ema_decay_now(self) -> float:
+        """The decay of the next update: ``min(ema_decay, (1 + n) / (10 + n))`` after n updates (the warm-up of
+        TensorFlow's ExponentialMovingAverage), so the first averages are not dominated by the random init."""
+        n = int(self.ema_updates)
+        return min(self.config.ema_decay, (1 + n) / (10 + n))
+
+    @torch.no_grad()
+    def update(self) -> None:
+        """After an optimizer step (lerobot-train calls ``policy.update()`` when a policy has one): the EMA moves
+        towards the weights, ``ema = decay * ema + (1 - decay) * weights``; buffers (statistics) are copied."""
+        if self.model_ema is None:
+            return
+        decay = self.ema_decay_now()
+        ema, now = list(self.model_ema.parameters()), [p.detach() for p in self.model.parameters()]
+        torch._foreach_lerp_(ema, now, 1.0 - decay)  # ema += (1 - decay) * (now - ema)
+        for e, b in zip(self.model_ema.buffers(), self.model.buffers(), strict=True):
+            e.copy_(b)
+        self.ema_updates += 1
+
+    @property
+    def inference_model(self) -> SataModel:
+        """The weights inference runs: the EMA where training kept one, else the trained weights."""
+        return self.model if self.model_ema is None else self.model_ema
 
     def reset(self) -> None:
         if self.config.temporal_ensemble_coeff is not None:
@@ -616,7 +651,7 @@ class SataPolicy(PreTrainedPolicy):
     def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
         self.eval()
         self._check(batch, training=False)
-        return self.model(batch)[0]  # (B, chunk, A)
+        return self.inference_model(batch)[0]  # (B, chunk, A)
 
     @torch.no_grad()
     def select_action(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
