@@ -1,5 +1,6 @@
 """A tiny end-to-end benchmark, as CI runs it: usb_insert, sata and vision_only, one seed, 2 demonstrations,
-2 training steps at batch 2 through ``lerobot-train``, 1 evaluation episode of 1 s; then the run folders, their
+2 training steps at batch 2 through ``lerobot-train``, the checkpoint chosen by 1 validation episode of each,
+1 evaluation episode of 1 s; then the run folders, their
 JSON and the tables built from that JSON must exist and agree, and a second call must skip both runs.
 About a minute on two cores."""
 
@@ -15,7 +16,8 @@ def test_tiny_benchmark_end_to_end(tmp_path):
     out = tmp_path / "bench"
     lines: list[str] = []
     kw = dict(tasks=["usb_insert"], methods=["sata", "vision_only"], seeds=[0], demos=2, steps=2, batch_size=2,
-              eval_episodes=1, eval_env_overrides={"episode_s": 1.0}, print_fn=lines.append)  # fmt: skip
+              eval_episodes=1, eval_env_overrides={"episode_s": 1.0}, select_episodes=1,
+              print_fn=lines.append)  # fmt: skip
     summary = protocol.run_benchmark(out, "cpu", **kw)
     assert [r["status"] for r in summary["runs"]] == ["ran", "ran"]
     assert any("ETA" in line for line in lines) and any("[1/2 usb_insert/sata/seed0]" in line for line in lines)
@@ -35,7 +37,20 @@ def test_tiny_benchmark_end_to_end(tmp_path):
         loss = json.loads((rdir / "loss.json").read_text())
         assert loss["steps"] == [1, 2] and all(v > 0 for v in loss["loss"])
         ev = json.loads((rdir / "eval.json").read_text())
-        assert ev["episodes"] == 1 and ev["policy_method"] == method and ev["train_step"] == 2
+        # The checkpoint was chosen by rollouts on validation seeds among the preset's last four (here both:
+        # 2 steps, 8 checkpoints asked for), by the rule recomputed here from the validation files.
+        select = json.loads((rdir / "selection/select.json").read_text())
+        assert [r["step"] for r in select["validation"]] == [1, 2] and select["validation_episodes"] == 1
+        val = {s: json.loads((rdir / f"selection/validation_step{s}.json").read_text()) for s in (1, 2)}
+        chosen = max((1, 2), key=lambda s: (val[s]["success_rate"], val[s]["progress"] or 0.0, s))
+        assert select["chosen_step"] == chosen and ev["train_step"] == chosen
+        assert ev["checkpoint"]["candidates"] == [1, 2] and ev["seed_range"] == "evaluation"
+        assert all(v["seed_range"] == "validation" and not set(v["seeds"]) & set(ev["seeds"]) for v in val.values())
+        assert ev["policy_path"].endswith(f"checkpoints/{chosen:06d}/pretrained_model")
+        # Only the chosen and the last checkpoint are kept.
+        kept = sorted(int(d.name) for d in (rdir / "train/checkpoints").iterdir() if d.name.isdigit())
+        assert kept == sorted({chosen, 2})
+        assert ev["episodes"] == 1 and ev["policy_method"] == method
         assert ev["episode_records"][0]["time_s"] <= 1.0 + 1e-6
         record = ev["episode_records"][0]
         assert ev["end_events"] == {record["end_event"]: 1} and ev["progress"] == record["progress"]
@@ -51,6 +66,7 @@ def test_tiny_benchmark_end_to_end(tmp_path):
         runs = [r for r in tables.load_runs(out) if r["method"] == method]
         assert row["cell"] == tables.format_cell(tables.aggregate(runs, "success_rate"), "success_rate")
     assert rows[("usb_insert", "success_rate", "tactile_flat")]["cell"] == "-"
+    assert "2 of 2 runs report the checkpoint chosen by rollouts" in (out / "tables/table1.md").read_text()
     assert (out / "tables/success_rate.png").is_file() and (out / "tables/loss.png").is_file()
 
     # Restarted: both runs are finished with the same configuration, so nothing is trained again.

@@ -655,7 +655,12 @@ def _benchmark_arguments(p: argparse.ArgumentParser) -> None:
                    help="transfer: the base moves by -shift in y for training, +shift for evaluation")  # fmt: skip
     p.add_argument("--videos", type=int, help="videos of the first evaluation episodes of each run")
     p.add_argument("--checkpoints", type=int,
-                   help="checkpoints per training: resume points (default: the preset's; only the last is kept)")
+                   help="checkpoints per training: resume points and the candidates of --select-episodes "
+                   "(default: the preset's; only the last and the chosen are kept)")  # fmt: skip
+    p.add_argument("--select-episodes", type=int, metavar="N",
+                   help="choose each run's checkpoint by rollouts: N validation episodes for each of the last "
+                   "four checkpoints, the best then on the evaluation episodes (sata select); 0: the last "
+                   "checkpoint (default: the preset's; cpu and paper: 20, demo: 0)")  # fmt: skip
     p.add_argument("--device", help="training and evaluation device (default: the preset's)")
     p.add_argument("--eval-workers", type=int, default=1, help="evaluation processes")
     p.add_argument("--train-threads", type=int, default=1,
@@ -710,7 +715,7 @@ def _run_benchmark(args: argparse.Namespace) -> int:
             transfer_shift_m=args.transfer_shift_m, env_overrides=dict(args.env) or None,
             eval_env_overrides=dict(args.eval_env) or None,
             policy_overrides=dict(args.policy) or None, n_videos=args.videos, checkpoints=args.checkpoints,
-            eval_workers=args.eval_workers,
+            select_episodes=args.select_episodes, eval_workers=args.eval_workers,
             train_threads=args.train_threads or None, train_processes=args.train_processes, only=args.only,
             shard=args.shard, overwrite=args.overwrite, reevaluate=args.reevaluate, collect_only=args.collect_only,
             resource_overrides=resources,

@@ -65,9 +65,12 @@ def select_checkpoint(
     workers: int = 1,
     device: str = "cpu",
     print_fn: Callable[[str], None] = print,
+    video_dir: str | Path | None = None,
+    n_videos: int = 0,
 ) -> dict:
     """Validation rollouts of every checkpoint, the choice, the test rollouts of the chosen one; returns (and
-    writes to ``<out>/select.json``) the report."""
+    writes to ``<out>/select.json``) the report. ``video_dir``/``n_videos``: videos of the chosen checkpoint's
+    first test episodes."""
     from sata.eval.progress import progress_path_for
     from sata.eval.rollout import evaluate, format_summary
 
@@ -75,7 +78,7 @@ def select_checkpoint(
     out.mkdir(parents=True, exist_ok=True)
     ckpts = run_checkpoints(train_dir, steps)
 
-    def rollout(path: Path, dest: Path, episodes: int, seed_range: str) -> dict:
+    def rollout(path: Path, dest: Path, episodes: int, seed_range: str, videos: dict | None = None) -> dict:
         if dest.exists():
             result = json.loads(dest.read_text())
             if result.get("seed_range") != seed_range or result.get("episodes") != episodes:
@@ -92,7 +95,8 @@ def select_checkpoint(
             return result
         progress = progress_path_for(dest)  # an interrupted evaluation resumes from its finished episodes
         result = evaluate(path, task, episodes, workers=workers, device=device, inference=inference,
-                          env_overrides=env_overrides, seed_range=seed_range, progress_path=progress)  # fmt: skip
+                          env_overrides=env_overrides, seed_range=seed_range, progress_path=progress,
+                          **(videos or {}))  # fmt: skip
         atomic_write_json(dest, result)
         progress.unlink(missing_ok=True)
         print_fn(f"[select] step {path.parent.name} ({seed_range}): {format_summary(result)}")
@@ -107,7 +111,8 @@ def select_checkpoint(
     best = choose(rows)
     step = best["step"]
     test_name = f"test_step{step}.json"
-    test = rollout(dict(ckpts)[step], out / test_name, test_episodes, "evaluation")
+    videos = {"video_dir": Path(video_dir), "n_videos": n_videos} if video_dir is not None and n_videos else None
+    test = rollout(dict(ckpts)[step], out / test_name, test_episodes, "evaluation", videos)
     report = {
         "format": FORMAT,
         "train_dir": str(train_dir),

@@ -86,7 +86,7 @@ def run_ladder(
         raise ValueError(f"unknown inference settings {unknown}; known: {', '.join(INFERENCE)}")
     base = protocol.PRESETS[preset]
     p = dataclasses.replace(base, checkpoints=checkpoints, keep_checkpoints=True, privileged_state=True,
-                            expert="auto", inference={})  # fmt: skip
+                            expert="auto", inference={}, select_episodes=0)  # fmt: skip (rung 2 is its own)
     out = Path(out)
     summary = protocol.run_benchmark(out, p, tasks=[task], methods=list(methods), seeds=list(seeds), demos=demos,
                                      steps=steps, batch_size=batch_size, eval_episodes=eval_episodes,

@@ -61,6 +61,12 @@ class Preset:
     hold_after_success_s: float = 0.0
     # How the trained policies run in evaluation (sata.eval.rollout.inference_settings); empty: as trained.
     inference: dict = field(default_factory=dict)
+    # The checkpoint a run reports: 0 -> the last one, fixed in advance; N > 0 -> chosen by rollouts
+    # (sata.eval.select): each of the last ``select_last`` saved checkpoints runs N episodes on validation
+    # seeds, the best (success, then progress, then the later step) runs the evaluation episodes on evaluation
+    # seeds. The candidates are kept until the choice is made; then only the chosen and the last.
+    select_episodes: int = 0
+    select_last: int = 4
     scaled_down: str = ""  # what differs from the paper's recipe, said in the output and in the tables
 
     def to_dict(self) -> dict[str, Any]:
@@ -68,17 +74,21 @@ class Preset:
 
 
 PRESETS: dict[str, Preset] = {
-    # The paper's three tasks (its USB-C row is the bimanual usb_mate).
+    # The paper's three tasks (its USB-C row is the bimanual usb_mate). Its checkpoint: chosen by rollouts on
+    # validation seeds among the last four of eight (the second half of training), as in the cpu preset.
     "paper": Preset("paper", "paper", demos=200, epochs=20, batch_size=64, lr=1e-4, seeds=(0, 1, 2),
-                    eval_episodes=20, device="cuda", tasks=("usb_mate", "bulb_install", "card_slide")),
+                    eval_episodes=20, device="cuda", tasks=("usb_mate", "bulb_install", "card_slide"),
+                    checkpoints=8, select_episodes=20, select_last=4),
     # The recipe docs/results.md measured on card_slide: the observed expert, 0.5 s recorded past each success,
     # 200 demonstrations, the paper's 20 epochs (rung 0 rose from 35 % at 3,000 steps, 5 epochs, to 80 % at
     # 12,000, 20 epochs), the cpu-size policy (chunks predicted as offsets from the state), 20 evaluation
-    # episodes with temporal ensembling.
+    # episodes with temporal ensembling. The checkpoint: chosen by 20 validation episodes of each of the last
+    # four of eight checkpoints (usb_mate plug-only, three seeds: sata 74 % at the fixed last step, 85 % chosen;
+    # vision_only 25 % and 53 %; success swings between checkpoints 1,500 steps apart).
     # Its tasks: the learning issue's three (the one-handed usb_insert in place of usb_mate).
     "cpu": Preset("cpu", "cpu", demos=200, epochs=20, batch_size=64, lr=1e-4, seeds=(0, 1, 2), eval_episodes=20,
                   tasks=("card_slide", "usb_insert", "bulb_install"), expert="auto",
-                  privileged_state=True, hold_after_success_s=0.5,
+                  privileged_state=True, hold_after_success_s=0.5, checkpoints=8, select_episodes=20, select_last=4,
                   inference={"n_action_steps": 1, "temporal_ensemble_coeff": 0.01},
                   scaled_down="the cpu-size policy (narrow CNNs on 64x64 cameras and 16x16 pads, width 64, 2+2 "
                   "layers, chunks of 20 predicted as offsets from the joint state), temporal ensembling (0.01) in "
@@ -254,6 +264,7 @@ class BenchmarkConfig:
     policy_overrides: dict | None = None  # extra --policy.KEY=VALUE of lerobot-train
     n_videos: int | None = None  # videos of the first evaluation episodes of each run
     checkpoints: int | None = None  # checkpoints per training (resume points); None: the preset's
+    select_episodes: int | None = None  # validation episodes per candidate checkpoint (0: the last); None: preset's
     eval_workers: int = 1  # evaluation processes of one run
     train_threads: int | None = 1  # OMP_NUM_THREADS of each training process; None: torch's default
     train_processes: int = 1  # data-parallel training processes of one run (accelerate launch --num_processes)
@@ -273,7 +284,12 @@ class BenchmarkConfig:
             if self.checkpoints < 1:
                 raise ValueError(f"checkpoints must be at least 1, got {self.checkpoints}")
             p = dataclasses.replace(p, checkpoints=self.checkpoints)
-        resolved: dict[str, Any] = {"out": Path(self.out), "preset": p, "checkpoints": p.checkpoints}
+        if self.select_episodes is not None and self.select_episodes != p.select_episodes:
+            if self.select_episodes < 0:
+                raise ValueError(f"select_episodes must be 0 (the last checkpoint) or more, got {self.select_episodes}")
+            p = dataclasses.replace(p, select_episodes=self.select_episodes)
+        resolved: dict[str, Any] = {"out": Path(self.out), "preset": p, "checkpoints": p.checkpoints,
+                                    "select_episodes": p.select_episodes}
         if self.steps is None and self.epochs is None:
             resolved["steps"], resolved["epochs"] = p.steps, p.epochs
         for name in ("demos", "batch_size", "lr", "eval_episodes", "device", "n_videos"):
@@ -301,6 +317,11 @@ class BenchmarkConfig:
                     raise ValueError(f"unknown resource {step}.{name}; known: {', '.join(RESOURCE_NAMES)}")
                 if not isinstance(value, int | float) or value < 0:
                     raise ValueError(f"resource {step}.{name} must be a number >= 0, got {value!r}")
+
+    @property
+    def rollouts_per_run(self) -> int:
+        """Episodes each run rolls out in its target region: the evaluation's and the checkpoint choice's."""
+        return self.eval_episodes + self.select_episodes * self.preset.select_last
 
     @property
     def recipe(self) -> str:

@@ -99,7 +99,9 @@ def execute(cfg: BenchmarkConfig, executor: Executor, print_fn: Callable[[str], 
         if cfg.train_processes > 1:
             batch += f" ({cfg.train_processes} processes of {cfg.batch_size // cfg.train_processes})"
         print_fn(f"[benchmark] preset {p.name!r}: {len(runs)} runs, {cfg.demos} demonstrations per task, "
-                 f"{cfg.recipe} at {batch}, Adam lr {cfg.lr:g}, {cfg.eval_episodes} evaluation episodes, size "
+                 f"{cfg.recipe} at {batch}, Adam lr {cfg.lr:g}, {cfg.eval_episodes} evaluation episodes"
+                 + (f" of the checkpoint chosen by {cfg.select_episodes} validation episodes of each of the last "
+                    f"{p.select_last}" if cfg.select_episodes else "") + f", size "
                  f"{p.size!r}, device {cfg.device}; results in {out}"
                  + (f"; executor {executor.describe()}" if executor.name != "local" else ""))  # fmt: skip
         if p.scaled_down:

@@ -92,9 +92,10 @@ TRAIN_KEYS = ("format", "experiment", "preset", "task", "method", "seed", "size"
               "batch_size", "lr", "device", "dataset", "collect_env_overrides", "policy_overrides",
               "train_processes")  # fmt: skip
 """Keys whose change invalidates the training (the run must be redone)."""
-KEY_DEFAULTS = {"train_processes": 1}
+KEY_DEFAULTS = {"train_processes": 1, "select_episodes": 0, "select_last": 4}
 """The value of a key in run folders written before the key existed."""
-EVAL_KEYS = ("eval_episodes", "eval_env_overrides", "eval_source_env_overrides", "n_videos", "inference")
+EVAL_KEYS = ("eval_episodes", "eval_env_overrides", "eval_source_env_overrides", "n_videos", "inference",
+             "select_episodes", "select_last")  # fmt: skip
 """Keys whose change only invalidates the evaluation."""
 
 
@@ -152,6 +153,8 @@ def resolve_config(
         "inference": dict(preset.inference),
         "checkpoints": preset.checkpoints,
         "keep_checkpoints": preset.keep_checkpoints,
+        "select_episodes": preset.select_episodes,
+        "select_last": preset.select_last,
         "git_commit": git_commit(),
     }
 
@@ -194,6 +197,8 @@ def prepare_folder(rdir: Path, config: dict, overwrite: bool, reevaluate: bool =
             (rdir / name).unlink(missing_ok=True)
             (rdir / f"{name}.episodes.jsonl").unlink(missing_ok=True)
         shutil.rmtree(rdir / "videos", ignore_errors=True)
+        # A checkpoint choice is redone too (among the checkpoints still there: the chosen and the last).
+        shutil.rmtree(rdir / "selection", ignore_errors=True)
     done = (rdir / "eval.json").exists() and (config["eval_source_env_overrides"] is None
                                                or (rdir / "eval_source.json").exists())  # fmt: skip
     return "done" if done else "resume"
@@ -314,12 +319,13 @@ def parse_loss(log_text: str) -> dict:
     return {"steps": steps, **{k: [points[s].get(k) for s in steps] for k in keys}}
 
 
-def _prune_checkpoints(train_dir: Path) -> None:
-    """Keeps only the checkpoint ``last`` points to (the intermediate ones were resume points)."""
+def _prune_checkpoints(train_dir: Path, keep: Sequence[int] = ()) -> None:
+    """Keeps only the checkpoint ``last`` points to (the intermediate ones were resume points) and those of the
+    steps in ``keep``."""
     ckpts = train_dir / "checkpoints"
     last = (ckpts / "last").resolve()
     for d in ckpts.iterdir():
-        if d.name != "last" and d.resolve() != last and d.is_dir():
+        if d.name != "last" and d.resolve() != last and d.is_dir() and not (d.name.isdigit() and int(d.name) in keep):
             shutil.rmtree(d)
 
 
@@ -399,7 +405,7 @@ def train_run(rdir: Path, config: dict, on_step: Callable[[int], None] | None = 
     have = last_checkpoint(train_dir)
     if not have or have[1] < steps:
         raise RuntimeError(f"lerobot-train finished without a checkpoint at step {steps}; see {log_path}")
-    if not config.get("keep_checkpoints"):
+    if not config.get("keep_checkpoints") and not config.get("select_episodes"):  # selection prunes after its choice
         _prune_checkpoints(train_dir)
     return {"step": have[1], "wall_s": time.perf_counter() - t0, "resumed": start > 0,
             "trained_steps": steps - start}  # fmt: skip
@@ -480,18 +486,54 @@ def evaluate_step(job: RunJob, model: str | Path, train_step: int, workers: int 
     evals = [("eval.json", job.envs.target)]
     evals += [("eval_source.json", job.envs.source_eval)] if job.envs.source_eval is not None else []
     done = []
-    for name, overrides in evals:
+    selected = None
+    if config.get("select_episodes"):  # the checkpoint is chosen by validation rollouts, then evaluated
         t0 = time.perf_counter()
+        selected = select_step(job, workers, say)
+        model, train_step = selected["model"], selected["step"]
+    for name, overrides in evals:
+        t0 = t0 if selected is not None and name == "eval.json" else time.perf_counter()
         progress = progress_path_for(job.rdir / name)  # an interrupted evaluation resumes from its episodes
-        result = evaluate(model, spec.task, config["eval_episodes"], workers=workers, device=config["device"],
-                          video_dir=job.rdir / "videos" if config["n_videos"] else None, n_videos=config["n_videos"],
-                          env_overrides=overrides or None, inference=config["inference"] or None,
-                          progress_path=progress)  # fmt: skip
+        if selected is not None and name == "eval.json":  # the selection's test rollouts on evaluation seeds
+            result = dict(selected["test"])
+        else:
+            result = evaluate(model, spec.task, config["eval_episodes"], workers=workers, device=config["device"],
+                              video_dir=job.rdir / "videos" if config["n_videos"] else None,
+                              n_videos=config["n_videos"], env_overrides=overrides or None,
+                              inference=config["inference"] or None, progress_path=progress)  # fmt: skip
         result.update({"key": spec.key, "experiment": spec.experiment, "method": spec.method, "seed": spec.seed,
                        "train_step": train_step, "region": name[:-5]})  # fmt: skip
+        if selected is not None:
+            result["checkpoint"] = {"chosen_by": "validation rollouts (selection/select.json)",
+                                    "rule": selected["report"]["rule"], "step": train_step,
+                                    "candidates": [r["step"] for r in selected["report"]["validation"]]}  # fmt: skip
         atomic_write_json(job.rdir / name, result)
         progress.unlink(missing_ok=True)
         summary = format_summary(result)
         say(f"{name}: {summary}")
         done.append({"name": name, "wall_s": time.perf_counter() - t0, "summary": summary})
     return done
+
+
+def select_step(job: RunJob, workers: int = 1, say: Say = print) -> dict:
+    """``sata select`` on the run's last ``select_last`` intact checkpoints (validation seeds; the chosen one
+    then on the evaluation seeds), into ``<run>/selection/``; afterwards only the chosen and the last checkpoint
+    are kept (unless the preset keeps all). Returns {model, step, test (its rollout result), report}."""
+    from sata.eval.select import run_checkpoints, select_checkpoint
+
+    config, train_dir = job.config, job.rdir / "train"
+    candidates = [step for step, _ in run_checkpoints(train_dir)][-int(config.get("select_last", 4)):]
+    say(f"choosing the checkpoint by rollouts: steps {', '.join(map(str, candidates))}, "
+        f"{config['select_episodes']} validation episodes each")  # fmt: skip
+    report = select_checkpoint(train_dir, job.spec.task, job.rdir / "selection",
+                               validation_episodes=config["select_episodes"], test_episodes=config["eval_episodes"],
+                               steps=candidates, inference=config["inference"] or None,
+                               env_overrides=job.envs.target or None, workers=workers, device=config["device"],
+                               print_fn=say, video_dir=job.rdir / "videos" if config["n_videos"] else None,
+                               n_videos=config["n_videos"])  # fmt: skip
+    step = report["chosen_step"]
+    model = dict(run_checkpoints(train_dir, [step]))[step]
+    if not config.get("keep_checkpoints"):
+        _prune_checkpoints(train_dir, keep=[step])
+    test = json.loads((job.rdir / "selection" / report["test_source"]).read_text())
+    return {"model": model, "step": step, "test": test, "report": report}

@@ -176,10 +176,28 @@ def _notes(runs: list[dict]) -> str:
         if ev != "{}":
             text += f", evaluation env overrides `{ev}`"
         lines.append(text + ".")
+    chosen = [r for r in runs if _chosen_by_rollouts(r)]
+    if chosen:
+        steps = ", ".join(f"{r['dir'].split('/', 1)[-1]} {_reported_step(r):,}" for r in chosen)
+        lines.append(f"Checkpoints: {len(chosen)} of {len(runs)} runs report the checkpoint chosen by rollouts on "
+                     f"validation seeds (`selection/select.json` of each run; step: {steps}); the others their "
+                     "last step, fixed in advance.")  # fmt: skip
     lines.append("Cells: mean over seeds; in brackets the 95% interval (t over seeds with two or more seeds, the "
                  "run's own Wilson/t interval with one; `ci_kind` in the CSV). `-`: no run, or no success for "
                  "the time. Every cell's JSON files are listed in `sources.json` and in the CSV.")  # fmt: skip
     return "\n".join(f"- {x}" for x in lines) + "\n"
+
+
+def _chosen_by_rollouts(run: dict) -> bool:
+    """Whether the run's reported checkpoint was chosen by validation rollouts (``sata benchmark``'s
+    ``eval.json`` says so; a packed run's ``config.json`` does)."""
+    return bool(run["evals"]["eval"].get("checkpoint")) or str(run["config"].get("checkpoint", "")).startswith("chosen")
+
+
+def _reported_step(run: dict) -> int:
+    """The training step of the reported checkpoint (``train_step`` of a benchmark's eval.json; a packed
+    run's ``checkpoint_step``)."""
+    return int(run["evals"]["eval"].get("train_step") or run["config"].get("checkpoint_step") or 0)
 
 
 def table1(runs: list[dict]) -> tuple[str, list[dict], dict]:

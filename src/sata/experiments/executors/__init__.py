@@ -79,5 +79,5 @@ def estimate_remaining(cfg: BenchmarkConfig, est: Estimator, frames: Iterable[in
     frames = list(frames) or [cfg.demos * 70]  # ~70 frames a demonstration
     guess_steps = cfg.steps or steps_for(cfg.epochs, sum(frames) / len(frames), cfg.batch_size)
     total = datasets_left * cfg.demos * est.demo_s + runs_left * est.run_s(guess_steps, cfg.batch_size,
-                                                                          cfg.eval_episodes)  # fmt: skip
+                                                                          cfg.rollouts_per_run)  # fmt: skip
     return total / max(1.0, parallel) if not math.isnan(total) else total

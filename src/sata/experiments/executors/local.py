@@ -59,10 +59,13 @@ class LocalExecutor(Executor):
                 est.note("step", max(0.01, info["wall_s"] - est.train_startup_s) / info["trained_steps"]
                          / clock.scale)  # fmt: skip
             prog.remaining_s = remaining(index, 0) - est.run_s(config["steps"], cfg.batch_size, 0) + est.eval_startup_s
-            prog.say(f"trained ({_hms(info['wall_s'])}); evaluating {cfg.eval_episodes} episodes", spec.key)
+            prog.say(f"trained ({_hms(info['wall_s'])}); evaluating {cfg.eval_episodes} episodes"
+                     + (f" (checkpoint chosen by {cfg.select_episodes} validation episodes each)" if cfg.select_episodes
+                        else ""), spec.key)
             for done in evaluate_step(job, info["model"], info["train_step"], cfg.eval_workers,
                                       say=lambda text, _key=spec.key: prog.say(text, _key)):  # fmt: skip
-                est.note("eval", done["wall_s"] / max(1, cfg.eval_episodes))
+                episodes = cfg.rollouts_per_run if done["name"] == "eval.json" else cfg.eval_episodes
+                est.note("eval", done["wall_s"] / max(1, episodes))
             results.append({"key": spec.key, "dir": str(job.rdir), "status": "ran", "train_wall_s": info["wall_s"]})
         return Outcome(list(datasets.values()), results)
 

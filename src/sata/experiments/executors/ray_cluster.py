@@ -295,7 +295,8 @@ class RayExecutor(Executor):
         if value["evals"] is None:
             return {"key": key, "dir": rdir, "status": "skipped"}
         for done in value["evals"]:
-            est.note("eval", done["wall_s"] / max(1, cfg.eval_episodes))
+            episodes = cfg.rollouts_per_run if done["name"] == "eval.json" else cfg.eval_episodes
+            est.note("eval", done["wall_s"] / max(1, episodes))
             prog.say(f"{done['name']}: {done['summary']}", key, k=job.index)
         train_wall = value.get("train_wall_s")
         return {"key": key, "dir": rdir, "status": "ran", "train_wall_s": train_wall}
