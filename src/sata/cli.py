@@ -444,6 +444,35 @@ def _run_select(args: argparse.Namespace) -> int:
 
 
 # ------------------------------------------------------------------------------------------------
+# sata average (a run's last checkpoints averaged into one; sata.utils.average)
+
+
+def _average_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--run", required=True, help="a lerobot-train output folder (its checkpoints/<step>/)")
+    p.add_argument("--steps", type=int, nargs="+", help="these checkpoints (default: the last --last ones)")
+    p.add_argument("--last", type=int, default=4, help="without --steps: average the last N intact checkpoints")
+    p.add_argument("--out", required=True, help="folder for pretrained_model/ (sata eval --policy OUT)")
+
+
+def _run_average(args: argparse.Namespace) -> int:
+    from sata.eval.select import run_checkpoints
+    from sata.utils.average import average_checkpoints
+
+    try:
+        ckpts = run_checkpoints(args.run, args.steps)
+        if args.steps is None:
+            if args.last < 2:
+                raise ValueError(f"--last {args.last}: averaging needs at least two checkpoints")
+            ckpts = ckpts[-args.last :]
+        dest = average_checkpoints([p for _, p in ckpts], args.out)
+    except (FileNotFoundError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    print(f"{dest}: the average of steps {', '.join(str(s) for s, _ in ckpts)}")
+    return 0
+
+
+# ------------------------------------------------------------------------------------------------
 # sata collect / sata render (recording and videos; sata.data, sata.viz)
 
 
@@ -866,6 +895,8 @@ COMMANDS: dict[str, Command] = {
     ),
     "select": Command("choose a run's checkpoint by rollouts on validation seeds, then evaluate it on evaluation "
                       "seeds", _select_arguments, _run_select),
+    "average": Command("average the weights of a run's last checkpoints into one checkpoint (weight averaging)",
+                       _average_arguments, _run_average),
     "collect": Command("record expert episodes of a task into a LeRobot dataset", _collect_arguments, _run_collect),
     "render": Command("roll the expert of a task once and write an mp4", _render_arguments, _run_render),
     **COMMANDS_EXPERIMENTS,
