@@ -276,6 +276,35 @@ def test_pack_lerobot_runs_into_the_benchmark_layout(tmp_path):
         pack(run2, [log0], [0], ev2, [], "vision_only", 2, out, "cpu", "", "")
 
 
+def test_pack_an_averaged_checkpoint_as_fixed_in_advance(tmp_path):
+    """An evaluation of a ``sata average`` checkpoint (its average.json names the run's checkpoints) packs as
+    the run's result at its last step; an average that does not end at the run's last step is refused."""
+    from sata.experiments.pack import pack
+    from sata.utils.average import FORMAT
+
+    out = tmp_path / "bench"
+    run, ev, _ = _lerobot_run(tmp_path, 0, 300, 0.6)
+    log = tmp_path / "run.log"
+    log.write_text(_tracker("100", 0.9))
+
+    def averaged(name: str, steps: list[int]) -> Path:
+        model = tmp_path / name / "pretrained_model"
+        model.mkdir(parents=True)
+        (model / "average.json").write_text(json.dumps({"format": FORMAT, "sources": [
+            {"path": f"{run}/checkpoints/{s:06d}/pretrained_model", "step": s} for s in steps]}))  # fmt: skip
+        path = tmp_path / f"{name}.json"
+        path.write_text(json.dumps({**json.loads(ev.read_text()), "policy_path": str(model)}))
+        return path
+
+    rdir = pack(run, [log], [0], averaged("avg", [200, 300]), [], "sata", 0, out, "cpu", "", "")
+    config = json.loads((rdir / "config.json").read_text())
+    assert config["checkpoint"] == "the average of steps [200, 300] (sata average), fixed in advance"
+    assert config["checkpoint_step"] == 300 and [s["step"] for s in config["average"]["sources"]] == [200, 300]
+    assert tables.aggregate(tables.load_runs(out), "success_rate")["mean"] == pytest.approx(0.6)
+    with pytest.raises(ValueError, match=r"a packed average ends at this run's .* last step 300"):
+        pack(run, [log], [0], averaged("early", [100, 200]), [], "sata", 0, out, "cpu", "", "")
+
+
 def _eval_json(path: Path, run: Path, step: int, successes: list[bool], seed0: int = 1000000,
                blank: list | None = None) -> Path:  # fmt: skip
     """An evaluation of ``run``'s checkpoint at ``step`` with one record per episode (seeds from ``seed0``)."""

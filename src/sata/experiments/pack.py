@@ -41,6 +41,17 @@ def read_loss(logs: list[Path], starts: list[int], log_freq: int) -> dict:
     return parse_loss(text)
 
 
+def _average_record(model_dir: Path) -> dict | None:
+    """``average.json`` of a checkpoint written by ``sata average``, else None."""
+    from sata.utils.average import FORMAT as AVERAGE_FORMAT
+
+    path = model_dir / "average.json"
+    if not path.is_file():
+        return None
+    record = json.loads(path.read_text())
+    return record if record.get("format") == AVERAGE_FORMAT else None
+
+
 def pack(run: Path, logs: list[Path], starts: list[int], final_eval: Path, extra: list[Path], method: str,
          seed: int, out: Path, preset: str, collect_command: str, train_command: str,
          selection: Path | None = None) -> Path:  # fmt: skip
@@ -59,6 +70,18 @@ def pack(run: Path, logs: list[Path], starts: list[int], final_eval: Path, extra
                          f"{method!r} seed {seed}")  # fmt: skip
     step_dir = Path(ev["policy_path"]).parent.name  # <run>/checkpoints/<step>/pretrained_model
     report = json.loads(selection.read_text()) if selection is not None else None
+    average = _average_record(Path(ev["policy_path"]))  # a `sata average` checkpoint: its record
+    if average is not None:
+        if report is not None:
+            raise ValueError(f"{final_eval} evaluates an averaged checkpoint; --selection does not apply")
+        steps_avg = [s["step"] for s in average["sources"]]
+        if steps_avg[-1] != train_cfg["steps"] or any(
+            Path(s["path"]).resolve().parents[2] != run.resolve() for s in average["sources"]
+        ):  # fmt: skip
+            raise ValueError(f"{final_eval} evaluates an average of steps {steps_avg} of "
+                             f"{[s['path'] for s in average['sources']][:1]}...: a packed average ends at this "
+                             f"run's ({run}) last step {train_cfg['steps']}")  # fmt: skip
+        step_dir = str(steps_avg[-1])
     if report is None and (not step_dir.isdigit() or int(step_dir) != train_cfg["steps"]):
         raise ValueError(f"{final_eval} evaluates checkpoint {step_dir}, not the run's last step "
                          f"{train_cfg['steps']}: without --selection the table's checkpoint is the final one")
@@ -69,6 +92,12 @@ def pack(run: Path, logs: list[Path], starts: list[int], final_eval: Path, extra
         if ev.get("seed_range", "evaluation") != "evaluation":
             raise ValueError(f"{final_eval} ran on {ev.get('seed_range')} seeds; a reported result runs on "
                              "evaluation seeds")  # fmt: skip
+    if report is not None:
+        how = "chosen by validation rollouts (selection/select.json: " + report["rule"] + ")"
+    elif average is not None:
+        how = f"the average of steps {[s['step'] for s in average['sources']]} (sata average), fixed in advance"
+    else:
+        how = "the last step, fixed in advance"
     root = Path(train_cfg["dataset"]["root"])
     info = json.loads((root / "meta" / "info.json").read_text())
     collection = json.loads((root / "meta" / "sata.json").read_text())
@@ -98,8 +127,8 @@ def pack(run: Path, logs: list[Path], starts: list[int], final_eval: Path, extra
         },
         "collect_command": collect_command,
         "train_command": train_command,
-        "checkpoint": ("chosen by validation rollouts (selection/select.json: " + report["rule"] + ")"
-                       if report else "the last step, fixed in advance"),
+        "checkpoint": how,
+        "average": average,
         "checkpoint_step": int(step_dir),
         "train_config": train_cfg,
     }
