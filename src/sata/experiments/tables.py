@@ -177,11 +177,19 @@ def _notes(runs: list[dict]) -> str:
             text += f", evaluation env overrides `{ev}`"
         lines.append(text + ".")
     chosen = [r for r in runs if _chosen_by_rollouts(r)]
-    if chosen:
-        steps = ", ".join(f"{r['dir'].split('/', 1)[-1]} {_reported_step(r):,}" for r in chosen)
-        lines.append(f"Checkpoints: {len(chosen)} of {len(runs)} runs report the checkpoint chosen by rollouts on "
-                     f"validation seeds (`selection/select.json` of each run; step: {steps}); the others their "
-                     "last step, fixed in advance.")  # fmt: skip
+    averaged = [r for r in runs if r["config"].get("average") and not _chosen_by_rollouts(r)]
+    if chosen or averaged:
+        text = "Checkpoints:"
+        if chosen:
+            steps = ", ".join(f"{r['dir'].split('/', 1)[-1]} {_reported_step(r):,}" for r in chosen)
+            text += (f" {len(chosen)} of {len(runs)} runs report the checkpoint chosen by rollouts on validation "
+                     f"seeds (`selection/select.json` of each run; step: {steps});")  # fmt: skip
+        if averaged:
+            groups = sorted({str([s["step"] for s in r["config"]["average"]["sources"]]) for r in averaged})
+            text += (f" {len(averaged)} of {len(runs)} runs report the uniform average of their checkpoints at steps "
+                     f"{' or '.join(groups)} (`sata average`, fixed in advance);")  # fmt: skip
+        rest = len(runs) - len(chosen) - len(averaged)
+        lines.append((text + (f" {rest} their last step, fixed in advance" if rest else "")).rstrip(";") + ".")
     lines.append("Cells: mean over seeds; in brackets the 95% interval (t over seeds with two or more seeds, the "
                  "run's own Wilson/t interval with one; `ci_kind` in the CSV). `-`: no run, or no success for "
                  "the time. Every cell's JSON files are listed in `sources.json` and in the CSV.")  # fmt: skip
