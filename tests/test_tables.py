@@ -301,6 +301,9 @@ def test_pack_an_averaged_checkpoint_as_fixed_in_advance(tmp_path):
     assert config["checkpoint"] == "the average of steps [200, 300] (sata average), fixed in advance"
     assert config["checkpoint_step"] == 300 and [s["step"] for s in config["average"]["sources"]] == [200, 300]
     assert tables.aggregate(tables.load_runs(out), "success_rate")["mean"] == pytest.approx(0.6)
+    notes = tables._notes(tables.load_runs(out))  # the lines under every table
+    assert ("Checkpoints: 1 of 1 runs report the uniform average of their checkpoints at steps [200, 300] "
+            "(`sata average`, fixed in advance).") in notes  # fmt: skip
     with pytest.raises(ValueError, match=r"a packed average ends at this run's .* last step 300"):
         pack(run, [log], [0], averaged("early", [100, 200]), [], "sata", 0, out, "cpu", "", "")
 

@@ -486,15 +486,15 @@ def evaluate_step(job: RunJob, model: str | Path, train_step: int, workers: int 
     evals = [("eval.json", job.envs.target)]
     evals += [("eval_source.json", job.envs.source_eval)] if job.envs.source_eval is not None else []
     done = []
-    selected = None
+    selected, select_t0 = None, time.perf_counter()
     if config.get("select_episodes"):  # the checkpoint is chosen by validation rollouts, then evaluated
-        t0 = time.perf_counter()
         selected = select_step(job, workers, say)
         model, train_step = selected["model"], selected["step"]
     for name, overrides in evals:
-        t0 = t0 if selected is not None and name == "eval.json" else time.perf_counter()
+        from_selection = selected is not None and name == "eval.json"  # its test rollouts on evaluation seeds
+        t0 = select_t0 if from_selection else time.perf_counter()  # wall_s of eval.json includes the choice
         progress = progress_path_for(job.rdir / name)  # an interrupted evaluation resumes from its episodes
-        if selected is not None and name == "eval.json":  # the selection's test rollouts on evaluation seeds
+        if from_selection:
             result = dict(selected["test"])
         else:
             result = evaluate(model, spec.task, config["eval_episodes"], workers=workers, device=config["device"],
