@@ -35,7 +35,7 @@ from scipy.spatial.transform import Rotation
 
 from sata.envs.base import SataEnv, TaskConfig, TaskEvents, pose9
 from sata.envs.experts import PoseServoExpert, pose_error
-from sata.envs.grasp import PINCH_OPEN, acquire_pinches, hand_q
+from sata.envs.grasp import PINCH_OPEN, acquire_pinches, hand_q, pinch_frame
 from sata.envs.usb_insert import PLUG_HALF_M, SLOT_DEPTH_M, WALL_M
 from sata.robot import ROBOT_JOINTS
 from sata.sim.robot import SimConfig, _look_quat, set_pad_contact
@@ -46,6 +46,10 @@ SLOT_HALF_YZ_M = (0.0025, 0.0065)
 PLATE_HALF_M = (0.02, 0.007, 0.002)
 PLATE_X_M = SLOT_DEPTH_M + WALL_M + PLATE_HALF_M[0]  # the plate's centre along the port's x, behind the housing
 SIDES = ("left_", "right_")
+# The plug hand's grasp postures (``UsbMateConfig.plug_postures``): each a closed pinch and its 8 mm open twin
+# (thumb and index joints, rad), designed by ``design_pinch`` for a pinch point elsewhere in the palm.
+POSTURES_PATH = Path(__file__).with_name("assets") / "usb_mate_plug_postures.json"
+PLUG_POSTURES: list[dict] = json.loads(POSTURES_PATH.read_text())["postures"] if POSTURES_PATH.exists() else []
 # The middle, ring and little fingers raised to the end of their range (rad, 15 deg up from the palm's plane):
 # straight, they reach 85 mm past the pinch and would meet the other hand's fingers (tried: curled into the
 # palm, they push on the thumb and the held plate).
@@ -73,6 +77,12 @@ class UsbMateConfig(TaskConfig):
     plug_offset_x_m: float = 0.003
     plug_offset_y_m: float = 0.002
     plug_yaw_rad: float = 0.17
+    # Grasp postures of the plug hand. 0: the one designed pinch (closing from PINCH_OPEN["8mm"] to PINCH_POSE) in
+    # every episode, so the right pads' palm-frame poses never change. N > 0: each episode draws one of the first
+    # N postures of ``PLUG_POSTURES`` (assets/usb_mate_plug_postures.json, scripts/design_plug_postures.py):
+    # pinches whose pinch point sits elsewhere in the palm, so where the pads are (SaTA's anchor) differs between
+    # episodes as it does between a real hand's retrievals.
+    plug_postures: int = 0
     # Port body in the left pinch: the plate's centre at the pinch, then uniform offsets and yaw per episode.
     port_offset_x_m: float = 0.003
     port_offset_y_m: float = 0.002
@@ -138,14 +148,26 @@ class UsbMateEnv(SataEnv):
         self._grasp(np.zeros(3), np.zeros(3))
         self.T_palm_port_nominal = self.object_in_palm("port", "left_")
         self.T_palm_plug_nominal = self.object_in_palm("plug", "right_")
+        self.T_pinch_plug_nominal = np.linalg.solve(self.pinch_in_palm(), self.T_palm_plug_nominal)
 
-    def _grasp(self, port_offset: np.ndarray, plug_offset: np.ndarray) -> None:
+    def pinch_in_palm(self, side: str = "right_") -> np.ndarray:
+        """(4, 4) the pinch frame (``grasp.pinch_frame``: between the thumb's and index finger's pad centres) in
+        that hand's palm frame: a function of the hand's joints alone (forward kinematics of the observed joint
+        state gives it; read here from the simulation's bodies, which is the same)."""
+        return np.linalg.solve(self.palm_pose(side), pinch_frame(self, side))
+
+    def _grasp(self, port_offset: np.ndarray, plug_offset: np.ndarray, posture: dict | None = None) -> None:
         """Both hands at zero close their 8 mm open pinches on the port body's plate and the plug at the given
-        in-pinch offsets (dx m, dy m, yaw rad). Sets ``q_hand_closed`` (what the experts hold)."""
+        in-pinch offsets (dx m, dy m, yaw rad); the plug hand in ``posture`` (an entry of ``PLUG_POSTURES``:
+        its "open" and "closed" thumb and index joints; None: the designed pinch). Sets ``q_hand_closed`` (what
+        the experts hold)."""
         c = self.config
         self.robot.reset()
-        q_open = np.concatenate([hand_q({**PINCH_OPEN["8mm"], **IDLE_FINGERS}) for _ in SIDES])
-        q_closed = np.concatenate([hand_q(IDLE_FINGERS) for _ in SIDES])
+        open_right, closed_right = PINCH_OPEN["8mm"], {}
+        if posture is not None:
+            open_right, closed_right = posture["open"], posture["closed"]
+        q_open = np.concatenate([hand_q({**PINCH_OPEN["8mm"], **IDLE_FINGERS}), hand_q({**open_right, **IDLE_FINGERS})])
+        q_closed = np.concatenate([hand_q(IDLE_FINGERS), hand_q({**closed_right, **IDLE_FINGERS})])
         # The port: the plate's centre at the pinch, the slot's mouth out past the fingertips (port x = -pinch x).
         T_pinch_port = np.eye(4)
         T_pinch_port[:3, :3] = np.diag([-1.0, -1.0, 1.0])
@@ -162,7 +184,14 @@ class UsbMateEnv(SataEnv):
         u = lambda: rng.uniform(-1, 1)  # noqa: E731
         self.plug_offset = np.array([u() * c.plug_offset_x_m, u() * c.plug_offset_y_m, u() * c.plug_yaw_rad])
         self.port_offset = np.array([u() * c.port_offset_x_m, u() * c.port_offset_y_m, u() * c.port_yaw_rad])
-        self._grasp(self.port_offset, self.plug_offset)
+        self.plug_posture = None  # drawn last, so that plug_postures=0 leaves every other draw as it was
+        if c.plug_postures > 0:
+            if c.plug_postures > len(PLUG_POSTURES):
+                raise ValueError(f"usb_mate: plug_postures={c.plug_postures}, but {POSTURES_PATH.name} holds "
+                                 f"{len(PLUG_POSTURES)} postures (0 to {len(PLUG_POSTURES)} allowed)")  # fmt: skip
+            self.plug_posture = int(rng.integers(c.plug_postures))
+        posture = None if self.plug_posture is None else PLUG_POSTURES[self.plug_posture]
+        self._grasp(self.port_offset, self.plug_offset, posture)
         self._jam_steps = 0
 
     def tip_in_port(self) -> np.ndarray:
@@ -198,13 +227,21 @@ class UsbMateEnv(SataEnv):
                 "slot_half_mm": [round(1000 * SLOT_HALF_YZ_M[0], 2), round(1000 * SLOT_HALF_YZ_M[1], 2)],
                 "dropped": bool(self.held_dropped())}  # fmt: skip
 
-    def plug_grasp_offset(self) -> np.ndarray:
-        """(6,) the plug's true pose in the right palm relative to the nominal grasp's (mm along its x, y, z;
-        rotation vector in deg): what the observed expert's estimator is fitted to predict (privileged)."""
-        return _pose_to_offset(np.linalg.solve(self.T_palm_plug_nominal, self.object_in_palm("plug", "right_")))
+    def plug_grasp_offset(self, frame: str = "palm") -> np.ndarray:
+        """(6,) the plug's true pose relative to the nominal grasp's (mm along its x, y, z; rotation vector in deg):
+        what the observed expert's estimator is fitted to predict (privileged). ``frame``: "palm", the plug in the
+        right palm; "pinch", the plug in the right pinch frame (what touch sees whatever the hand's posture)."""
+        T_palm_plug = self.object_in_palm("plug", "right_")
+        if frame == "pinch":
+            return _pose_to_offset(np.linalg.solve(self.T_pinch_plug_nominal,
+                                                   np.linalg.solve(self.pinch_in_palm(), T_palm_plug)))  # fmt: skip
+        if frame != "palm":
+            raise ValueError(f"plug_grasp_offset: frame {frame!r}, expected 'palm' or 'pinch'")
+        return _pose_to_offset(np.linalg.solve(self.T_palm_plug_nominal, T_palm_plug))
 
     def task_state(self) -> dict:
         return {"plug_offset": self.plug_offset.tolist(), "port_offset": self.port_offset.tolist(),
+                "plug_posture": self.plug_posture,
                 "T_world_bases": {s: T.tolist() for s, T in self.T_world_bases.items()}}  # fmt: skip
 
     def privileged_state(self) -> np.ndarray:
@@ -320,8 +357,11 @@ ESTIMATOR_JOINTS = tuple(f"right_{j}" for j in ROBOT_JOINTS if j.startswith(("th
 _STATE_NAMES = [f"{side}{j}" for side in SIDES for j in ROBOT_JOINTS]  # observation.state's order
 _ESTIMATOR_JOINT_INDEX = [_STATE_NAMES.index(j) for j in ESTIMATOR_JOINTS]
 ESTIMATOR_PATH = Path(__file__).with_name("assets") / "usb_mate_plug_estimator.json"
+# The fit for the varied grasp postures (plug_postures > 0): targets in the pinch frame.
+POSTURES_ESTIMATOR_PATH = Path(__file__).with_name("assets") / "usb_mate_plug_estimator_postures.json"
 # The config fields the estimator's fit depends on (a different grasp distribution needs a new fit).
-ESTIMATOR_CONFIG_FIELDS = ("plug_grasp_x_m", "plug_offset_x_m", "plug_offset_y_m", "plug_yaw_rad", "plug_mass_kg")
+ESTIMATOR_CONFIG_FIELDS = ("plug_grasp_x_m", "plug_offset_x_m", "plug_offset_y_m", "plug_yaw_rad", "plug_mass_kg",
+                           "plug_postures")  # fmt: skip
 
 
 def _pad_moments(depth: np.ndarray) -> list[float]:
@@ -360,62 +400,111 @@ def _pose_to_offset(T: np.ndarray) -> np.ndarray:
     return np.r_[T[:3, 3] * 1e3, np.degrees(Rotation.from_matrix(T[:3, :3]).as_rotvec())]
 
 
-def fit_plug_estimator(seeds: range, ridge: float = 0.01, folds: int = 5, progress=None) -> dict:
+def fit_plug_estimator(seeds: range, ridge: float = 0.01, folds: int = 5, progress=None, plug_postures: int = 0,
+                       frame: str | None = None) -> dict:  # fmt: skip
     """Fits the plug estimator on the reset observations of ``seeds`` (privileged: the true in-hand poses are the
     targets): ridge regression on standardised ``plug_estimator_features`` to the plug's pose relative to the
-    nominal grasp's (mm, deg). Returns the JSON-ready fit, with its ``folds``-fold cross-validated rms error."""
-    env = UsbMateEnv(UsbMateConfig(cameras=()))
-    X, Y = [], []
+    nominal grasp's (mm, deg), in the palm or (``frame="pinch"``, the default with ``plug_postures`` > 0) in the
+    pinch frame. Returns the JSON-ready fit, with its ``folds``-fold cross-validated rms error.
+
+    With ``plug_postures`` > 0 one ridge map is fitted per posture (the postures squeeze the plug differently, so
+    one linear map over all of them is poor: cross-validated 3-13 mm, tried), and the posture is told from the
+    observed thumb and index joints: the nearest of the postures' mean reset joints (``joints_rad``)."""
+    frame = frame or ("pinch" if plug_postures > 0 else "palm")
+    env = UsbMateEnv(UsbMateConfig(cameras=(), plug_postures=plug_postures))
+    X, Y, P, J = [], [], [], []
     for k, seed in enumerate(seeds):
         obs, _ = env.reset(seed=seed)
         X.append(plug_estimator_features(obs))
-        Y.append(env.plug_grasp_offset())
+        Y.append(env.plug_grasp_offset(frame))
+        P.append(-1 if env.plug_posture is None else env.plug_posture)
+        J.append(np.asarray(obs["observation.state"], dtype=float)[_ESTIMATOR_JOINT_INDEX])
         if progress:
             progress(k + 1, len(seeds))
-    X, Y = np.array(X), np.array(Y)  # (N, F), (N, 6)
-    cv_rms = np.sqrt((cross_validated_errors(X, Y, ridge, folds) ** 2).mean(0))
-    mean, std, W = fit_ridge(X, Y, ridge)
-    return {
-        "what": "usb_mate's plug pose in the right palm, relative to the nominal grasp's, from one observation",
-        "targets": ["x_mm", "y_mm", "z_mm", "rx_deg", "ry_deg", "rz_deg"],
+    X, Y, P, J = np.array(X), np.array(Y), np.array(P), np.array(J)  # (N, F), (N, 6), (N,), (N, 9)
+    out = {
+        "what": f"usb_mate's plug pose in the right {frame} frame, relative to the nominal grasp's, "
+        "from one observation",
+        "targets": ["x_mm", "y_mm", "z_mm", "rx_deg", "ry_deg", "rz_deg"], "frame": frame,
         "pads": list(ESTIMATOR_PADS), "joints": list(ESTIMATOR_JOINTS),
         "config": {k: asdict(env.config)[k] for k in ESTIMATOR_CONFIG_FIELDS},
-        "seeds": [seeds.start, seeds.stop], "ridge": ridge,
-        "target_std": np.round(Y.std(0), 4).tolist(), "cv_rms": np.round(cv_rms, 4).tolist(),
-        "mean": mean.tolist(), "std": std.tolist(), "weights": W.tolist(),
+        "seeds": [seeds.start, seeds.stop], "ridge": ridge, "target_std": np.round(Y.std(0), 4).tolist(),
     }  # fmt: skip
+
+    def one_fit(rows: np.ndarray) -> dict:
+        cv_rms = np.sqrt((cross_validated_errors(X[rows], Y[rows], ridge, folds) ** 2).mean(0))
+        mean, std, W = fit_ridge(X[rows], Y[rows], ridge)
+        return {"n": int(rows.sum()), "target_std": np.round(Y[rows].std(0), 4).tolist(),
+                "cv_rms": np.round(cv_rms, 4).tolist(), "mean": mean.tolist(), "std": std.tolist(),
+                "weights": W.tolist()}  # fmt: skip
+
+    if plug_postures == 0:
+        return {**out, **one_fit(np.ones(len(X), bool))}
+    fits = []
+    for k in range(plug_postures):
+        rows = k == P
+        if rows.sum() < 2 * folds:
+            raise ValueError(f"fit_plug_estimator: posture {k} drawn {rows.sum()} times in {len(seeds)} resets; "
+                             f"give more seeds (at least {2 * folds} per posture)")  # fmt: skip
+        fits.append({"joints_rad": J[rows].mean(0).tolist(), **one_fit(rows)})
+    told = np.argmin(((J[:, None] - np.array([f["joints_rad"] for f in fits])[None]) ** 2).sum(-1), axis=1)
+    cv = np.sqrt(sum(f["n"] * np.array(f["cv_rms"]) ** 2 for f in fits) / len(X))
+    return {**out, "cv_rms": np.round(cv, 4).tolist(), "posture_told_right": float((told == P).mean()),
+            "postures": fits}  # fmt: skip
 
 
 class PlugPoseEstimator:
     """The plug's in-hand pose from one observation (``fit_plug_estimator``'s linear map, loaded from JSON)."""
 
-    def __init__(self, fit: dict, T_palm_plug_nominal: np.ndarray):
-        self.mean, self.std = np.asarray(fit["mean"]), np.asarray(fit["std"])
-        self.weights = np.asarray(fit["weights"])  # (F + 1, 6)
-        if self.weights.shape != (len(self.mean) + 1, 6):
-            raise ValueError(f"plug estimator: weights {self.weights.shape}, expected ({len(self.mean) + 1}, 6)")
+    def __init__(self, fit: dict, T_palm_plug_nominal: np.ndarray, T_pinch_plug_nominal: np.ndarray | None = None):
+        self.frame = fit.get("frame", "palm")  # fits before the postures were all in the palm
+        if self.frame == "pinch" and T_pinch_plug_nominal is None:
+            raise ValueError("plug estimator: a pinch-frame fit needs T_pinch_plug_nominal")
+        self.T_pinch_plug_nominal = T_pinch_plug_nominal
+        # One map, or one per grasp posture (told apart by the thumb's and index finger's joints).
+        self.maps = []
+        for m in fit.get("postures", [fit]):
+            mean, std, weights = np.asarray(m["mean"]), np.asarray(m["std"]), np.asarray(m["weights"])  # W: (F + 1, 6)
+            if weights.shape != (len(mean) + 1, 6):
+                raise ValueError(f"plug estimator: weights {weights.shape}, expected ({len(mean) + 1}, 6)")
+            self.maps.append((mean, std, weights))
+        self.posture_joints = np.array([m["joints_rad"] for m in fit["postures"]]) if "postures" in fit else None
         self.T_palm_plug_nominal = T_palm_plug_nominal
 
     @classmethod
-    def for_env(cls, env: UsbMateEnv, path: Path = ESTIMATOR_PATH) -> PlugPoseEstimator:
+    def for_env(cls, env: UsbMateEnv, path: Path | None = None) -> PlugPoseEstimator:
+        path = path or (POSTURES_ESTIMATOR_PATH if env.config.plug_postures > 0 else ESTIMATOR_PATH)
         with open(path) as f:
             fit = json.load(f)
         config = asdict(env.config)
-        changed = {k: (v, config[k]) for k, v in fit["config"].items() if not np.isclose(config[k], v)}
+        fitted = {k: fit["config"].get(k, getattr(UsbMateConfig, k)) for k in ESTIMATOR_CONFIG_FIELDS}
+        changed = {k: (v, config[k]) for k, v in fitted.items() if not np.isclose(config[k], v)}
         if changed:
             diffs = ", ".join(f"{k}={now} (fitted at {was})" for k, (was, now) in changed.items())
             raise ValueError(
                 f"the observed usb_mate expert's plug estimator ({path}) was fitted for another grasp: {diffs}; "
                 "refit it for this config (scripts/fit_mate_plug_estimator.py)"
             )
-        return cls(fit, env.T_palm_plug_nominal)
+        return cls(fit, env.T_palm_plug_nominal, env.T_pinch_plug_nominal)
+
+    def posture(self, obs: dict) -> int:
+        """The grasp posture the observation's thumb and index joints are nearest (0 with a single map)."""
+        if self.posture_joints is None:
+            return 0
+        joints = np.asarray(obs["observation.state"], dtype=float)[_ESTIMATOR_JOINT_INDEX]
+        return int(np.argmin(((self.posture_joints - joints) ** 2).sum(-1)))
 
     def offset(self, obs: dict) -> np.ndarray:
         """(6,) the estimated offset from the nominal grasp (mm, deg)."""
-        return predict_ridge(plug_estimator_features(obs), self.mean, self.std, self.weights)
+        return predict_ridge(plug_estimator_features(obs), *self.maps[self.posture(obs)])
 
-    def __call__(self, obs: dict) -> np.ndarray:
-        """(4, 4) the estimated pose of the plug in the right palm."""
+    def __call__(self, obs: dict, T_palm_pinch: np.ndarray | None = None) -> np.ndarray:
+        """(4, 4) the estimated pose of the plug in the right palm. ``T_palm_pinch``: (4, 4) the right pinch frame
+        in the palm (``UsbMateEnv.pinch_in_palm``), which a pinch-frame fit needs."""
+        if self.frame == "pinch":
+            if T_palm_pinch is None:
+                raise ValueError("plug estimator: a pinch-frame fit needs T_palm_pinch (UsbMateEnv.pinch_in_palm)")
+            return T_palm_pinch @ self.T_pinch_plug_nominal @ _offset_to_pose(self.offset(obs))
         return self.T_palm_plug_nominal @ _offset_to_pose(self.offset(obs))
 
 
@@ -440,5 +529,5 @@ class ObservedMateExpert(MateExpert):
     def reset(self) -> None:
         # The reset observation, as the policy receives it (no cameras: the estimate reads touch and joints).
         obs = self.env.robot.observation(())
-        self.plug.belief = self.estimator(obs)
+        self.plug.belief = self.estimator(obs, self.env.pinch_in_palm())
         super().reset()

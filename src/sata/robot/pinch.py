@@ -54,11 +54,19 @@ def design_pinch(
     urdf_path=None,
     hand: HandSpec | None = None,
     limit_weight: float = 0.1,
+    pinch_point_palm_m=None,
+    init_q: dict[str, float] | None = None,
+    pinch_point_tol_m: float = 0.001,
 ) -> tuple[dict[str, float], dict]:
     """Hand joint angles (rad) of a pinch with the pad surfaces ``gap_m`` apart, and its figures.
 
     ``urdf_path`` / ``hand``: another hand description to design for (the packaged right hand by default).
-    ``limit_weight``: weight of the barrier that keeps joints inside about 90% of their ranges."""
+    ``limit_weight``: weight of the barrier that keeps joints inside about 90% of their ranges.
+    ``pinch_point_palm_m``: (3,) where the pinch point (midway between the two pad centres) should be in the palm
+    frame (m); None leaves it free. A family of such targets gives a family of grasp postures.
+    ``pinch_point_tol_m``: a miss of this much costs as much as 1 mm of pad misalignment (smaller: stricter).
+    ``init_q``: joint angles (rad) to start the first seed from (e.g. the closed pinch when designing its open
+    twin, so the two are the same posture); the other seeds start at random."""
     segs = _segments(hand)
     links = ["thumb_tactile", "index_tactile"] + [s[0] for s in segs]
     kin = SensorKinematics.from_urdf(urdf_path or hand_urdf_path(), HAND_JOINTS, "palm", links, dtype=torch.float64)
@@ -73,9 +81,13 @@ def design_pinch(
     need = torch.where(both_distal, 2 * PadSpec().proud_m + gap_m - 0.0002, torch.tensor(CLEARANCE_M)).double()
     fixed = torch.tensor([HAND_JOINTS.index(n) for n in OTHER_FINGERS])
     fixed_values = torch.tensor(list(OTHER_FINGERS.values()), dtype=torch.float64)
+    target_mid = None if pinch_point_palm_m is None else torch.tensor(pinch_point_palm_m, dtype=torch.float64)
     best = None
     for seed in range(seeds):
         u0 = torch.rand(len(HAND_JOINTS), generator=torch.Generator().manual_seed(seed), dtype=torch.float64)
+        if init_q is not None and seed == 0:
+            q0 = torch.tensor([init_q.get(n, 0.0) for n in HAND_JOINTS], dtype=torch.float64)
+            u0 = (q0 - lo) / (hi - lo)
         z = torch.logit(u0.clamp(0.1, 0.9)).requires_grad_()
         opt = torch.optim.Adam([z], lr=0.05)
         for _ in range(iterations):
@@ -91,6 +103,9 @@ def design_pinch(
             penalty = (torch.relu(need - gaps) ** 2).sum()
             limits = (((u - 0.5) / 0.4) ** 8).sum()  # stay off the joint limits
             loss = pads + penalty / 1e-6 + limit_weight * limits
+            if target_mid is not None:  # the pinch point where asked
+                miss = ((0.5 * (T[0, :3, 3] + T[1, :3, 3]) - target_mid) ** 2).sum()
+                loss = loss + miss / 1e-4 * (1e-3 / pinch_point_tol_m) ** 2
             opt.zero_grad()
             loss.backward()
             opt.step()
@@ -103,5 +118,7 @@ def design_pinch(
         "gap_along_normal_mm": float(d @ T[0, :3, 2]) * 1e3,
         "offset_across_mm": float((d - (d @ T[0, :3, 2]) * T[0, :3, 2]).norm()) * 1e3,
         "normals_from_opposite_deg": float(torch.rad2deg(torch.arccos(-(T[0, :3, 2] * T[1, :3, 2]).sum()))),
+        "pinch_point_palm_mm": [round(float(v) * 1e3, 2) for v in 0.5 * (T[0, :3, 3] + T[1, :3, 3])],
+        "thumb_normal_palm": [round(float(v), 4) for v in T[0, :3, 2]],
     }
     return {n: round(v, 3) for n, v in zip(HAND_JOINTS, q.tolist(), strict=True)}, figures
