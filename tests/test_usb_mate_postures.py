@@ -100,3 +100,58 @@ def test_the_postures_estimate_beats_the_nominal_grasp_on_unseen_seeds():
     est_err, nominal_err = np.array(est_err), np.array(nominal_err)  # (10, 2): mm, deg
     assert est_err[:, 0].mean() < 0.3 * nominal_err[:, 0].mean(), (est_err, nominal_err)
     assert est_err[:, 1].mean() < 0.3 * nominal_err[:, 1].mean(), (est_err, nominal_err)
+
+
+def test_design_pinch_moves_the_pinch_point_where_asked_per_mujoco():
+    """``design_pinch`` with a pinch-point target 5 mm across the palm from PINCH_POSE's: the designed joints,
+    placed in MuJoCo's model of the hand URDF, put the point midway between the thumb's and index finger's pad
+    frames nearer the target than PINCH_POSE does, by at least 2 mm, with the pads still facing (normals within
+    35 deg of opposite)."""
+    from sata.robot import PINCH_POSE
+    from sata.robot.constants import HAND_JOINTS, hand_urdf_path
+    from sata.robot.mujoco_reference import load_mujoco_model, mujoco_sensor_poses
+    from sata.robot.pinch import design_pinch
+
+    model = load_mujoco_model(hand_urdf_path())
+    pads = ["thumb_tactile", "index_tactile"]
+
+    def mid_and_angle(pose):
+        q = np.array([[pose.get(n, 0.0) for n in HAND_JOINTS]])
+        T = mujoco_sensor_poses(model, HAND_JOINTS, q, ["palm", "palm"], pads)[0][0]  # (2, 4, 4)
+        cos = -T[0, :3, 2] @ T[1, :3, 2]
+        return 0.5 * (T[0, :3, 3] + T[1, :3, 3]), np.degrees(np.arccos(np.clip(cos, -1, 1)))
+
+    mid0, _ = mid_and_angle(PINCH_POSE)
+    target = mid0 + np.array([0.0, 0.005, 0.0])
+    pose, _ = design_pinch(0.0, seeds=1, iterations=400, pinch_point_palm_m=target.tolist(), init_q=PINCH_POSE,
+                           pinch_point_tol_m=0.0005)  # fmt: skip
+    mid, angle = mid_and_angle(pose)
+    assert np.linalg.norm(mid - target) < np.linalg.norm(mid0 - target) - 0.002, (mid, mid0, target)
+    assert angle < 35, angle
+
+
+def test_success_by_posture_counts_each_episode_under_the_posture_its_seed_draws(tmp_path):
+    """The script's table against postures read off direct resets of the same seeds (a hand-made eval JSON)."""
+    import importlib.util
+    import json
+    from pathlib import Path
+
+    spec = importlib.util.spec_from_file_location("sbp", Path(__file__).parents[1] / "scripts/success_by_posture.py")
+    sbp = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(sbp)
+    overrides = {**{k: list(v) if isinstance(v, tuple) else v for k, v in PLUG_ONLY.items()}, "plug_postures": 3}
+    seeds = list(range(1000000, 1000006))
+    wins = [True, False, True, True, False, True]
+    report = {"policy_method": "sata", "env_overrides": overrides,
+              "episode_records": [{"seed": s, "is_success": w} for s, w in zip(seeds, wins, strict=True)]}  # fmt: skip
+    (tmp_path / "eval.json").write_text(json.dumps(report))
+    sbp.main(str(tmp_path / "out.json"), str(tmp_path / "eval.json"))
+    row = json.loads((tmp_path / "out.json").read_text())["rows"][0]
+    env = make("usb_mate", cameras=(), plug_postures=3, **PLUG_ONLY).unwrapped
+    expect_wins, expect_count = [0, 0, 0], [0, 0, 0]
+    for s, w in zip(seeds, wins, strict=True):
+        env.reset(seed=s)
+        k = env.plug_posture
+        expect_count[k] += 1
+        expect_wins[k] += w
+    assert row["successes"] == expect_wins and row["episodes"] == expect_count
