@@ -25,14 +25,12 @@ import os
 import sys
 
 import numpy as np
-import torch
 
 from sata.envs.grasp import PINCH_OPEN
 from sata.envs.usb_mate import POSTURES_PATH
-from sata.kinematics import SensorKinematics
 from sata.robot import PINCH_POSE
-from sata.robot.constants import HAND_JOINTS, hand_urdf_path
-from sata.robot.pinch import design_pinch
+from sata.robot.constants import HAND_JOINTS
+from sata.robot.pinch import design_pinch, pinch_figures
 
 # Offsets of the pinch point from posture 0's (mm, palm frame: x out of the palm, y across it, z along the
 # fingers), in the order the postures are numbered.
@@ -44,16 +42,9 @@ FINGER_JOINTS = [n for n in HAND_JOINTS if n.startswith(("thumb_", "index_"))]
 
 
 def figures(pose: dict[str, float]) -> dict:
-    """The pinch's figures, as ``design_pinch`` reports them, for joint angles over ``PINCH_POSE``."""
-    kin = SensorKinematics.from_urdf(hand_urdf_path(), HAND_JOINTS, "palm", ["thumb_tactile", "index_tactile"],
-                                     dtype=torch.float64)  # fmt: skip
-    q = torch.tensor([{**PINCH_POSE, **pose}.get(n, 0.0) for n in HAND_JOINTS], dtype=torch.float64)
-    T = kin(q[None]).T_base_sensor[0]  # (2, 4, 4)
-    d, n = T[1, :3, 3] - T[0, :3, 3], T[0, :3, 2]
-    return {"gap_along_normal_mm": round(float(d @ n) * 1e3, 2),
-            "offset_across_mm": round(float((d - (d @ n) * n).norm()) * 1e3, 2),
-            "normals_from_opposite_deg": round(float(torch.rad2deg(torch.arccos(-(n * T[1, :3, 2]).sum()))), 2),
-            "pinch_point_palm_mm": [round(float(v) * 1e3, 2) for v in 0.5 * (T[0, :3, 3] + T[1, :3, 3])]}  # fmt: skip
+    """``pinch_figures`` rounded as the asset stores them (mm and deg to 0.01; no thumb normal)."""
+    f = pinch_figures(pose)
+    return {k: v if isinstance(v, list) else round(v, 2) for k, v in f.items() if k != "thumb_normal_palm"}
 
 
 # A posture is kept while its corner spread (max - min over the eight corners) stays within these of posture 0's:

@@ -11,6 +11,7 @@ and spread.
 from __future__ import annotations
 
 import itertools
+from collections.abc import Sequence
 
 import torch
 
@@ -54,7 +55,7 @@ def design_pinch(
     urdf_path=None,
     hand: HandSpec | None = None,
     limit_weight: float = 0.1,
-    pinch_point_palm_m=None,
+    pinch_point_palm_m: Sequence[float] | None = None,
     init_q: dict[str, float] | None = None,
     pinch_point_tol_m: float = 0.001,
 ) -> tuple[dict[str, float], dict]:
@@ -112,13 +113,29 @@ def design_pinch(
         if best is None or loss.item() < best[0]:
             best = (loss.item(), q.detach().clone())
     q = best[1]
-    T = kin(q[None]).T_base_sensor[0]
-    d = T[1, :3, 3] - T[0, :3, 3]
-    figures = {
-        "gap_along_normal_mm": float(d @ T[0, :3, 2]) * 1e3,
-        "offset_across_mm": float((d - (d @ T[0, :3, 2]) * T[0, :3, 2]).norm()) * 1e3,
-        "normals_from_opposite_deg": float(torch.rad2deg(torch.arccos(-(T[0, :3, 2] * T[1, :3, 2]).sum()))),
+    pose = {n: round(v, 3) for n, v in zip(HAND_JOINTS, q.tolist(), strict=True)}
+    return pose, _figures(kin(q[None]).T_base_sensor[0])
+
+
+def _figures(T: torch.Tensor) -> dict:
+    """A pinch's figures from (>= 2, 4, 4) palm-frame poses of the thumb's then the index finger's pad: the gap
+    along the thumb pad's normal and the offset across it (mm), the normals' angle from opposite (deg), the pinch
+    point (midway between the pad centres, mm) and the thumb pad's normal."""
+    d, n = T[1, :3, 3] - T[0, :3, 3], T[0, :3, 2]
+    return {
+        "gap_along_normal_mm": float(d @ n) * 1e3,
+        "offset_across_mm": float((d - (d @ n) * n).norm()) * 1e3,
+        "normals_from_opposite_deg": float(torch.rad2deg(torch.arccos(-(n * T[1, :3, 2]).sum()))),
         "pinch_point_palm_mm": [round(float(v) * 1e3, 2) for v in 0.5 * (T[0, :3, 3] + T[1, :3, 3])],
-        "thumb_normal_palm": [round(float(v), 4) for v in T[0, :3, 2]],
+        "thumb_normal_palm": [round(float(v), 4) for v in n],
     }
-    return {n: round(v, 3) for n, v in zip(HAND_JOINTS, q.tolist(), strict=True)}, figures
+
+
+def pinch_figures(pose: dict[str, float], urdf_path=None) -> dict:
+    """``design_pinch``'s figures of a given pinch: hand joint angles (rad) over ``PINCH_POSE`` (others at 0)."""
+    from sata.robot import PINCH_POSE
+
+    kin = SensorKinematics.from_urdf(urdf_path or hand_urdf_path(), HAND_JOINTS, "palm",
+                                     ["thumb_tactile", "index_tactile"], dtype=torch.float64)  # fmt: skip
+    q = torch.tensor([{**PINCH_POSE, **pose}.get(n, 0.0) for n in HAND_JOINTS], dtype=torch.float64)
+    return _figures(kin(q[None]).T_base_sensor[0])
