@@ -615,6 +615,50 @@ def _collection_kept(out: str) -> str:
     return f"{out} keeps the {n} episodes committed before; rerun the same command to resume"
 
 
+def _dagger_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--policy", required=True, help="the learner: a LeRobot checkpoint trained on --data (or on --out)")
+    p.add_argument("--data", help="the demonstrations (a `sata collect` dataset) that --out starts as a copy of; "
+                   "needed only when --out does not exist yet")  # fmt: skip
+    p.add_argument("--out", required=True, help="the aggregated dataset: the demonstrations plus every DAgger round; "
+                   "rerun the same command to resume a round, another --policy adds the next round")  # fmt: skip
+    p.add_argument("--episodes", type=int, required=True, help="learner episodes to label in this round")
+    p.add_argument("--beta", type=float, default=0.0,
+                   help="probability that a step runs the expert's label instead of the learner's action "
+                   "(default 0: the learner drives)")  # fmt: skip
+    p.add_argument("--n-action-steps", type=int, help="the learner's open-loop actions per query (default: the "
+                   "checkpoint's)")  # fmt: skip
+    p.add_argument("--temporal-ensemble", type=float, metavar="M",
+                   help="the learner queries every step, chunks averaged with weights exp(-M i) (ACT: 0.01)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def _run_dagger(args: argparse.Namespace) -> int:
+    from sata.data.collect import CollectionMismatchError, load_collection_metadata
+    from sata.data.dagger import collect_dagger, round_summary
+    from sata.eval.rollout import inference_settings
+
+    if args.episodes < 1:
+        print(f"error: --episodes {args.episodes}: expected at least 1 episode", file=sys.stderr)
+        return 2
+    try:
+        inference = inference_settings(args.n_action_steps, args.temporal_ensemble)
+        root = collect_dagger(args.out, args.episodes, data=args.data, policy=args.policy, beta=args.beta,
+                              inference=inference, progress=not args.no_progress)  # fmt: skip
+    except (CollectionMismatchError, FileNotFoundError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    except (OSError, KeyboardInterrupt) as e:
+        print(f"{_collect_failure(e, args.out)}; {_collection_kept(args.out)}", file=sys.stderr)
+        return 130 if isinstance(e, KeyboardInterrupt) else 1
+    meta = load_collection_metadata(root)
+    last = meta["dagger"]["rounds"][-1]["round"]
+    summary = round_summary(meta, last)
+    print(f"{root}: round {last}: {summary['episodes']} learner episodes ({summary['frames']} frames), the learner "
+          f"succeeded in {summary['learner_successes']}; end events {summary['end_events']}; the dataset now holds "
+          f"{len(meta['episodes'])} episodes")  # fmt: skip
+    return 0
+
+
 def _render_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--task", required=True, help="task name (see sata.envs.TASKS)")
     p.add_argument("--seed", type=int, required=True, help="episode seed")
@@ -898,6 +942,8 @@ COMMANDS: dict[str, Command] = {
     "average": Command("average the weights of a run's last checkpoints into one checkpoint (weight averaging)",
                        _average_arguments, _run_average),
     "collect": Command("record expert episodes of a task into a LeRobot dataset", _collect_arguments, _run_collect),
+    "dagger": Command("a DAgger round: roll a policy out, label its states with the privileged expert, add them to "
+                      "a copy of its demonstrations", _dagger_arguments, _run_dagger),
     "render": Command("roll the expert of a task once and write an mp4", _render_arguments, _run_render),
     **COMMANDS_EXPERIMENTS,
 }

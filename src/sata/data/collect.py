@@ -81,15 +81,18 @@ def rollout(
     env, expert, seed: int, on_step: Callable[[dict, np.ndarray], None] | None = None
 ) -> tuple[dict, int, dict]:
     """One expert episode from ``env.reset(seed=seed)``; ``on_step(obs, action)`` sees every (observation, the
-    action taken from it) pair. Returns the last step's info, the number of steps and the last observation."""
+    action taken from it) pair. Returns the last step's info, the number of steps and the last observation.
+    An ``expert`` with ``execute(obs, action)`` (DAgger, ``sata.data.dagger``) records ``action`` as its label
+    and runs what ``execute`` returns."""
     obs, _ = env.reset(seed=seed)
     expert.reset()
+    execute = getattr(expert, "execute", None)
     steps = 0
     while True:
         action = np.asarray(expert.act(obs), dtype=np.float32)
         if on_step is not None:
             on_step(obs, action)
-        obs, _, terminated, truncated, info = env.step(action)
+        obs, _, terminated, truncated, info = env.step(action if execute is None else execute(obs, action))
         steps += 1
         if terminated or truncated:
             return dict(info), steps, obs
@@ -664,6 +667,7 @@ def _session(ds, env, expert, state, root, features, commit_every, source, seed)
                     "completion_time_s": _finite_or_none(info.get("completion_time_s")),
                     "first_contact_success": bool(info.get("first_contact_success", False)),
                     "end_event": info.get("end_event"),
+                    **(source.annotate(seed, info) if hasattr(source, "annotate") else {}),
                 })  # fmt: skip
             else:
                 ds.clear_episode_buffer()

@@ -73,6 +73,44 @@ class TaskConfig:
         """``to_dict`` as JSON gives it back (tuples as lists): the form ``meta/sata.json`` records."""
         return json.loads(json.dumps(self.to_dict(), default=list))
 
+    @classmethod
+    def from_json_dict(cls, d: dict[str, Any]):
+        """The config ``to_json_dict`` wrote (a dataset's recorded ``task_config``): nested configs rebuilt, lists
+        back to tuples. A field this version does not have is refused by name."""
+        return _dataclass_from_json(cls, d)
+
+
+def _dataclass_from_json(cls, d: dict[str, Any]):
+    import typing
+
+    if not isinstance(d, dict):
+        raise ValueError(f"{cls.__name__}: expected a JSON object of its fields, got {type(d).__name__}")
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(d) - names)
+    if unknown:
+        raise ValueError(f"{cls.__name__} has no field(s) {', '.join(unknown)}; its fields: {', '.join(sorted(names))}")
+    hints = typing.get_type_hints(cls)
+    return cls(**{k: _value_from_json(hints[k], v) for k, v in d.items()})
+
+
+def _value_from_json(tp, v):
+    import types
+    import typing
+
+    if dataclasses.is_dataclass(tp) and isinstance(tp, type):
+        return _dataclass_from_json(tp, v)
+    origin, args = typing.get_origin(tp), typing.get_args(tp)
+    if origin in (typing.Union, types.UnionType):
+        if v is None:
+            return None
+        (tp,) = [a for a in args if a is not type(None)][:1] or [object]
+        return _value_from_json(tp, v)
+    if origin is tuple and isinstance(v, list):
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_value_from_json(args[0], x) for x in v)
+        return tuple(_value_from_json(a, x) for a, x in zip(args, v, strict=False)) if args else tuple(v)
+    return v
+
 
 @dataclass(frozen=True)
 class WorkspaceCameraConfig(TaskConfig):

@@ -53,6 +53,15 @@ class PoseServoExpert:
         self.q_arm = env.robot.q[self._q0 : self._q0 + len(ARM_JOINTS)]
         self._noise = np.zeros(6)
 
+    def resync(self, action: np.ndarray) -> None:
+        """Makes ``action`` (the whole robot's joint targets, in ``env.joint_names`` order) this servo's last
+        command, as if it had issued it: its arm's targets become the IK seed, and the command pose the tool's
+        pose at the palm they put it at. A learner drove the last step (DAgger labelling, ``sata.data.dagger``):
+        the next ``act`` moves on from where the learner's command is, at the servo's own bounded speed."""
+        q_arm = np.asarray(action, dtype=np.float64)[self._q0 : self._q0 + len(ARM_JOINTS)]
+        self.q_arm = q_arm.copy()
+        self.T_cmd = self.env.palm_for_arm_q(q_arm, side=self.side) @ self.tool_in_palm()
+
     # ---- what a task's expert provides -------------------------------------------------------------
     def target_tool(self) -> np.ndarray:
         """(4, 4) world pose the tool should move to now."""

@@ -315,6 +315,30 @@ class MateExpert:
         T_port_plug[0, 3] = depth_m - PLUG_HALF_M[0]
         return T_port @ T_port_plug
 
+    # DAgger labelling (``sata.data.dagger``): a learner drives, this expert labels the states it visits, so its
+    # phases must follow the state rather than its own progress. With ``recover`` the plug is pulled back to the
+    # pre-insertion pose when it has left the slot's axis during the push (a jam), the quarter turn is made where
+    # the plug is now, and the push's target stays at most ``lead_m`` ahead of the plug's tip.
+    recover = False
+    off_axis_m, off_axis_rad = 0.0012, 0.06  # beyond these a push is a jam to back out of (aligned: 0.7 mm, 0.02)
+    lead_m = 0.003
+
+    def resync(self, action: np.ndarray) -> None:
+        """The learner's last command (``action``, both arms' joint targets) becomes both servos' last command."""
+        self.port.resync(action)
+        self.plug.resync(action)
+
+    def plug_in_slot_frame(self) -> tuple[float, float, float]:
+        """(depth m of the plug's tip along the believed slot's axis, the tip's distance m off that axis, the
+        plug's angle rad from the aligned pose) of the believed plug (privileged: the true one)."""
+        T_port = self.env.palm_pose("left_") @ self.port.tool_in_palm()
+        T_plug = self.env.palm_pose("right_") @ self.plug.tool_in_palm()
+        T = np.linalg.solve(T_port, T_plug)  # the plug in the port's frame (x: the slot's axis, 0 at the mouth)
+        tip = T[:3, :3] @ np.array([PLUG_HALF_M[0], 0.0, 0.0]) + T[:3, 3]
+        R_aligned = np.array([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]])  # as _plug_at sets it
+        angle = float(np.linalg.norm(Rotation.from_matrix(R_aligned.T @ T[:3, :3]).as_rotvec()))
+        return float(tip[0]), float(np.linalg.norm(tip[1:])), angle
+
     @staticmethod
     def _near(servo: _HeldServo, T: np.ndarray, tol_m: float, tol_rad: float) -> bool:
         """The servo's believed tool is within tolerance of ``T`` (the target moves with the held port, so the
@@ -323,6 +347,14 @@ class MateExpert:
         return dp < tol_m and dr < tol_rad
 
     def act(self, obs=None) -> np.ndarray:
+        if self.recover:
+            tip_m, lateral_m, angle_rad = self.plug_in_slot_frame()
+            if self.phase == "insert" and (lateral_m > self.off_axis_m or angle_rad > self.off_axis_rad):
+                self.phase, self.depth_m = "align", self.pre_m  # jammed off the axis: back out and realign
+            if self.phase == "insert":
+                self.depth_m = max(self.pre_m, min(self.depth_m, tip_m + self.lead_m))
+            if self.phase == "turn":
+                self._p_plug_start = (self.env.palm_pose("right_") @ self.plug.tool_in_palm())[:3, 3].copy()
         if self.phase == "turn":
             T_turn = self._plug_at(self.far_m)
             T_turn[:3, 3] = self._p_plug_start
