@@ -204,3 +204,30 @@ def test_a_task_whose_expert_cannot_label_is_refused(tmp_path):
 
     with pytest.raises(ValueError, match=r"cannot label.*usb_mate"):
         make_labeller(FakeEnv("usb_insert"))
+
+
+def test_collections_from_distinct_seeds_merge_into_one_and_the_merge_is_not_resumed(tmp_path):
+    from lerobot.datasets import LeRobotDataset
+
+    from sata.data.collect import CollectionMismatchError
+    from sata.data.collect_parallel import merge_collections
+
+    a = collect("usb_insert", 2, tmp_path / "a", env_factory=factory(steps=3), progress=False)
+    b = collect("usb_insert", 3, tmp_path / "b", env_factory=factory(steps=3), seed_start=100, progress=False)
+    out = merge_collections([a, b], tmp_path / "ab")
+    meta = load_collection_metadata(out)
+    assert [e["seed"] for e in meta["episodes"]] == [0, 1, 100, 101, 102]
+    assert [m["episodes"] for m in meta["merged_from"]] == [2, 3]
+    ds = LeRobotDataset("local/x", root=out)
+    assert ds.meta.total_episodes == 5 and len(ds) == 15
+    for i in range(len(ds)):
+        item = ds[i]
+        seed, t = meta["episodes"][int(item["episode_index"])]["seed"], int(item["frame_index"])
+        np.testing.assert_array_equal(item["action"].numpy(), expected_action(seed, t))
+    with pytest.raises(CollectionMismatchError, match="merged from"):  # resuming would reuse seeds
+        collect("usb_insert", 6, out, env_factory=factory(steps=3), progress=False)
+    with pytest.raises(CollectionMismatchError, match="seed 0 was used by both"):
+        merge_collections([a, a], tmp_path / "aa")
+    c = collect("usb_insert", 1, tmp_path / "c", env_factory=factory(steps=4), seed_start=200, progress=False)
+    with pytest.raises(CollectionMismatchError, match="not the same collection"):
+        merge_collections([a, c], tmp_path / "ac")

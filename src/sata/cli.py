@@ -659,6 +659,29 @@ def _run_dagger(args: argparse.Namespace) -> int:
     return 0
 
 
+def _merge_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("collections", nargs="+", help="`sata collect` datasets of one task and configuration, "
+                   "recorded from distinct seeds")  # fmt: skip
+    p.add_argument("--out", required=True, help="the merged dataset (a new folder)")
+
+
+def _run_merge(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from sata.data.collect import CollectionDamagedError, CollectionMismatchError, load_collection_metadata
+    from sata.data.collect_parallel import merge_collections
+
+    try:
+        root = merge_collections([Path(c) for c in args.collections], Path(args.out))
+    except (CollectionMismatchError, CollectionDamagedError, ValueError, FileNotFoundError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    meta = load_collection_metadata(root)
+    print(f"{root}: {len(meta['episodes'])} episodes ({sum(e['frames'] for e in meta['episodes'])} frames) "
+          f"merged from {len(args.collections)} collections")  # fmt: skip
+    return 0
+
+
 def _render_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--task", required=True, help="task name (see sata.envs.TASKS)")
     p.add_argument("--seed", type=int, required=True, help="episode seed")
@@ -942,6 +965,8 @@ COMMANDS: dict[str, Command] = {
     "average": Command("average the weights of a run's last checkpoints into one checkpoint (weight averaging)",
                        _average_arguments, _run_average),
     "collect": Command("record expert episodes of a task into a LeRobot dataset", _collect_arguments, _run_collect),
+    "merge": Command("merge collections of one task recorded from distinct seeds into one dataset",
+                     _merge_arguments, _run_merge),
     "dagger": Command("a DAgger round: roll a policy out, label its states with the privileged expert, add them to "
                       "a copy of its demonstrations", _dagger_arguments, _run_dagger),
     "render": Command("roll the expert of a task once and write an mp4", _render_arguments, _run_render),

@@ -435,6 +435,10 @@ def open_collection(root: Path, want: dict, repo_id: str, features: dict, camera
         state = load_collection_metadata(root)
         if state.get("format") != FORMAT:
             raise CollectionMismatchError(f"{root / SATA_META}: unknown format {state.get('format')!r}")
+        if state.get("merged_from"):
+            raise CollectionMismatchError(f"{root} was merged from {len(state['merged_from'])} collections "
+                                          "(`sata merge`); it is not resumed: record into a new --out and merge "
+                                          "again")  # fmt: skip
         _check_same(root, _identity(state), want)
         _recover(root, state)
         verify_collection(root, state)

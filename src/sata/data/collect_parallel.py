@@ -211,9 +211,45 @@ def collect_parallel(task: str, episodes: int, root: Path, *, want: dict, repo_i
 def merge_shards(root: Path, sdir: Path, episodes: int) -> None:
     """Merges the shards in ``sdir`` into the collection ``root`` (atomically: a staging folder moved in), with
     one ``meta/sata.json`` whose episode list follows the merged dataset's order, then removes the shards."""
+    _merge(_shard_roots(sdir), root, episodes)
+    shutil.rmtree(sdir)
+
+
+def merge_collections(roots: list[Path], out: Path) -> Path:
+    """One collection ``out`` holding every episode of the collections ``roots`` (in that order), e.g. 200
+    demonstrations and 400 more recorded later from other seeds. They must be the same collection but for their
+    seeds (task, expert, features, env and task config); seeds used by two of them are refused. The sources are
+    read, not changed."""
+    from sata.data.collect import CollectionMismatchError, _identity, verify_collection
+
+    roots = [Path(r) for r in roots]
+    if len(roots) < 2:
+        raise ValueError(f"give at least two collections to merge, got {len(roots)}")
+    if out.exists():
+        raise CollectionMismatchError(f"{out} exists; merge into a new folder")
+    states = [load_collection_metadata(r) for r in roots]
+    for r, st in zip(roots, states, strict=True):
+        verify_collection(r, st)
+    first = {k: v for k, v in _identity(states[0]).items() if k != "seed_start"}
+    for r, st in zip(roots[1:], states[1:], strict=True):
+        other = {k: v for k, v in _identity(st).items() if k != "seed_start"}
+        diffs = sorted(k for k in first if first[k] != other.get(k))
+        if diffs:
+            raise CollectionMismatchError(f"{r} is not the same collection as {roots[0]}: {', '.join(diffs)} differ")
+    seen: dict[int, Path] = {}
+    for r, st in zip(roots, states, strict=True):
+        for s in st["collection_seeds"]:
+            if s in seen:
+                raise CollectionMismatchError(f"seed {s} was used by both {seen[s]} and {r}; merged demonstrations "
+                                              "must come from distinct seeds")  # fmt: skip
+            seen[s] = r
+    _merge(roots, out, sum(len(st["episodes"]) for st in states), merged_from=[str(r) for r in roots])
+    return out
+
+
+def _merge(shards: list[Path], root: Path, episodes: int, merged_from: list[str] | None = None) -> None:
     from lerobot.datasets.aggregate import aggregate_datasets
 
-    shards = _shard_roots(sdir)
     states = [load_collection_metadata(p) for p in shards]
     staging = staging_dir(root, "merging")
     if staging.exists():
@@ -239,6 +275,10 @@ def merge_shards(root: Path, sdir: Path, episodes: int) -> None:
         "workers": len(shards),  # how many shards were merged (episode order: shard by shard)
         "commit": {"id": 0, "files": [], "snapshot": []},
     }
+    if merged_from is not None:
+        state["seed_start"] = min(st["seed_start"] for st in states)
+        state["merged_from"] = [{"root": r, "seed_start": st["seed_start"], "episodes": len(st["episodes"])}
+                                for r, st in zip(merged_from, states, strict=True)]  # fmt: skip
+        state.pop("workers")
     _write_commit(staging, state)
     publish(staging, root)
-    shutil.rmtree(sdir)

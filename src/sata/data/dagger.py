@@ -138,8 +138,9 @@ class RoundSeeds:
     def next_seed(self, state: dict, new_eps: list, new_failed: list) -> int | None:
         if self.recorded(state) + len(new_eps) >= self.round["episodes"]:
             return None
-        (seed,) = collection_seeds(1, start=state["seed_start"] + len(state["collection_seeds"]) + len(new_eps)
-                                   + len(new_failed))  # fmt: skip
+        # The next seed no episode of the collection has used (a merged collection's seeds have gaps).
+        after = max(state["collection_seeds"], default=state["seed_start"] - 1) + 1
+        (seed,) = collection_seeds(1, start=after + len(new_eps) + len(new_failed))
         self.actor.episode_seed = seed
         return seed
 
