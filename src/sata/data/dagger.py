@@ -233,7 +233,11 @@ def collect_dagger(
                 raise CollectionMismatchError(f"{out}: this version's {task!r} env differs from the recorded "
                                               f"one in {', '.join(diffs)}; label with the version that recorded "
                                               "it")  # fmt: skip
-            features = features_from_env(env, camera_video=False)
+            camera_video = any(f.get("dtype") == "video" for f in state["features"].values())
+            features = features_from_env(env, camera_video=camera_video)
+            if _jsonable(features) != state["features"]:
+                differ = sorted(set(features) ^ set(state["features"])) or "their shapes"
+                raise CollectionMismatchError(f"{out}: the env's features differ from the recorded ones ({differ})")
             if policy is not None:
                 from sata.eval.rollout import resolve_checkpoint
 
