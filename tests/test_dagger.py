@@ -207,19 +207,29 @@ def test_a_task_whose_expert_cannot_label_is_refused(tmp_path):
 
 
 def test_collections_from_distinct_seeds_merge_into_one_and_the_merge_is_not_resumed(tmp_path):
+    import pyarrow.parquet as pq
     from lerobot.datasets import LeRobotDataset
 
     from sata.data.collect import CollectionMismatchError
     from sata.data.collect_parallel import merge_collections
 
-    a = collect("usb_insert", 2, tmp_path / "a", env_factory=factory(steps=3), progress=False)
+    # a: recorded by two processes and merged from their shards, as `sata collect --workers 2` does
+    a = collect("usb_insert", 2, tmp_path / "a", env_factory=factory(steps=3), progress=False, workers=2)
     b = collect("usb_insert", 3, tmp_path / "b", env_factory=factory(steps=3), seed_start=100, progress=False)
+    a_files = {p.relative_to(a): p.read_bytes() for p in a.rglob("*") if p.is_file()}
     out = merge_collections([a, b], tmp_path / "ab")
+    assert {p.relative_to(a): p.read_bytes() for p in a.rglob("*") if p.is_file()} == a_files  # read, not changed
     meta = load_collection_metadata(out)
-    assert [e["seed"] for e in meta["episodes"]] == [0, 1, 100, 101, 102]
+    assert sorted(e["seed"] for e in meta["episodes"]) == [0, 1, 100, 101, 102]
     assert [m["episodes"] for m in meta["merged_from"]] == [2, 3]
     ds = LeRobotDataset("local/x", root=out)
     assert ds.meta.total_episodes == 5 and len(ds) == 15
+    for path in (out / "meta" / "episodes").glob("chunk-*/file-*.parquet"):  # each row names its own file
+        rows = pq.read_table(path, columns=["meta/episodes/file_index"]).column(0).to_pylist()
+        assert set(rows) == {int(path.stem.split("-")[1])}
+    again = merge_collections([out, collect("usb_insert", 1, tmp_path / "d", env_factory=factory(steps=3),
+                                            seed_start=300, progress=False)], tmp_path / "abd")  # fmt: skip
+    assert LeRobotDataset("local/x", root=again).meta.total_episodes == 6
     for i in range(len(ds)):
         item = ds[i]
         seed, t = meta["episodes"][int(item["episode_index"])]["seed"], int(item["frame_index"])

@@ -247,6 +247,52 @@ def merge_collections(roots: list[Path], out: Path) -> Path:
     return out
 
 
+def _fix_episode_file_indices(root: Path) -> bool:
+    """Sets every ``meta/episodes`` row's own ``meta/episodes/chunk_index`` / ``file_index`` to the file it is
+    in. LeRobot 0.6.1's ``aggregate_datasets`` adds the destination's file offset to each source row's index but
+    appends the rows into one file, so a merged dataset's rows name files that do not exist: LeRobot reads it
+    (it globs the files), but merging it again fails. Returns whether anything changed."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    changed = False
+    for path in sorted((root / "meta" / "episodes").glob("chunk-*/file-*.parquet")):
+        chunk, file = int(path.parent.name.split("-")[1]), int(path.stem.split("-")[1])
+        table = pq.read_table(path)
+        wrong = False
+        for name, value in (("meta/episodes/chunk_index", chunk), ("meta/episodes/file_index", file)):
+            i = table.column_names.index(name)
+            if set(table.column(i).to_pylist()) != {value}:
+                table = table.set_column(i, name, pa.array([value] * table.num_rows, type=table.schema.field(i).type))
+                wrong = True
+        changed |= wrong
+        if wrong:
+            tmp = path.with_name(f".{path.name}.fix")
+            pq.write_table(table, tmp)
+            os.replace(tmp, path)
+    return changed
+
+
+def _consistent_view(root: Path, view: Path) -> Path:
+    """``root`` itself, or, where its episode rows name wrong files (merged by an earlier version), a folder of
+    links to its data with a corrected copy of ``meta/``: the source is read, never changed."""
+    import pyarrow.parquet as pq
+
+    for path in (root / "meta" / "episodes").glob("chunk-*/file-*.parquet"):
+        want = {int(path.stem.split("-")[1])}
+        if set(pq.read_table(path, columns=["meta/episodes/file_index"]).column(0).to_pylist()) != want:
+            break
+    else:
+        return root
+    view.mkdir(parents=True)
+    for entry in root.iterdir():
+        if entry.name != "meta":
+            (view / entry.name).symlink_to(entry.resolve())
+    shutil.copytree(root / "meta", view / "meta")
+    _fix_episode_file_indices(view)
+    return view
+
+
 def _merge(shards: list[Path], root: Path, episodes: int, merged_from: list[str] | None = None) -> None:
     from lerobot.datasets.aggregate import aggregate_datasets
 
@@ -259,8 +305,14 @@ def _merge(shards: list[Path], root: Path, episodes: int, merged_from: list[str]
     # concatenate_data=False: every shard file is copied as a file of its own. Packing them into larger files
     # (LeRobot's default) rereads and rewrites the growing file at every append: 200 usb_mate episodes
     # (13 images a frame) were still merging after 10 minutes.
-    aggregate_datasets([repo_id] * len(used), repo_id, roots=[p for p, _ in used], aggr_root=staging,
-                       concatenate_data=False)  # fmt: skip
+    views = staging.with_name(staging.name + "-sources")
+    try:
+        roots = [_consistent_view(p, views / str(k)) for k, (p, _) in enumerate(used)]
+        aggregate_datasets([repo_id] * len(used), repo_id, roots=roots, aggr_root=staging,
+                           concatenate_data=False)  # fmt: skip
+    finally:
+        shutil.rmtree(views, ignore_errors=True)
+    _fix_episode_file_indices(staging)
     merged_eps: list[dict] = []
     for _, st in used:
         merged_eps.extend({**e, "episode_index": len(merged_eps)} for e in st["episodes"])
