@@ -160,7 +160,7 @@ def _copy_base(base: Path, out: Path) -> None:
     staging = staging_dir(out, f"creating-{os.getpid()}")
     if staging.exists():
         shutil.rmtree(staging)
-    shutil.copytree(base, staging, ignore=shutil.ignore_patterns(".sata-incoming-*", "shards"))
+    shutil.copytree(base, staging, ignore=shutil.ignore_patterns(".sata-incoming-*"))
     _recover(staging, state)  # drops anything the base's last commit does not list
     for e in state["episodes"]:
         e.setdefault("source", "expert")
@@ -185,7 +185,8 @@ def collect_dagger(
     (created from the collection ``data`` the first time). ``policy`` is the learner's checkpoint (or give a
     ``learner`` object with ``reset()`` and ``__call__(obs)``, then the round is keyed by its ``name``).
     Rerunning the same call resumes the round; a call with another policy (or ``beta``, inference) starts the
-    next round. ``env_factory(task, task_config)`` builds the env (default: ``sata.envs.make``). Returns
+    next round. ``env_factory(task, task_config)`` builds the env (default: the task's env with the recorded
+    config, ``TaskConfig.from_json_dict``). Returns
     ``out_dir``."""
     from tqdm import tqdm
 
