@@ -158,3 +158,23 @@ def test_episode_bounds_match_lerobots_rows(dataset_root):
     for i, (a, b) in enumerate(bounds):
         row = ds.meta.episodes[i]
         assert (a, b) == (row["dataset_from_index"], row["dataset_to_index"])
+
+
+def test_default_size_limit_follows_memory(tmp_path, monkeypatch):
+    """The default limit is half of MemAvailable (a hand-written /proc/meminfo), within 80 % of shm, >= 4 GB."""
+    monkeypatch.delenv(cache.ENV_MAX_GB, raising=False)
+    meminfo = tmp_path / "meminfo"
+    meminfo.write_text("MemTotal:       25000000 kB\nMemAvailable:   20000000 kB\n")
+    shm_free = 10**15  # effectively unlimited: statvfs of tmp_path is replaced below
+    monkeypatch.setattr(cache, "_free_bytes", lambda path: shm_free)
+    assert cache.default_max_bytes(str(meminfo)) == 10_000_000 * 1024
+    shm_free = 6 * 2**30  # shm smaller than half the memory: 80 % of it
+    assert cache.default_max_bytes(str(meminfo)) == int(0.8 * 6 * 2**30)
+    meminfo.write_text("MemAvailable:   1000000 kB\n")  # little memory: the 4 GB floor
+    assert cache.default_max_bytes(str(meminfo)) == 4 * 2**30
+    assert cache.default_max_bytes(str(tmp_path / "absent")) == 4 * 2**30  # unreadable: the floor
+    monkeypatch.setenv(cache.ENV_MAX_GB, "8")
+    assert cache.default_max_bytes(str(meminfo)) == 8 * 2**30
+    monkeypatch.setenv(cache.ENV_MAX_GB, "lots")
+    with pytest.raises(ValueError, match="SATA_FRAME_CACHE_MAX_GB='lots'"):
+        cache.default_max_bytes(str(meminfo))

@@ -34,7 +34,11 @@ dataset does not know the policy). Environment variables:
 - ``SATA_FRAME_CACHE``: ``auto`` (default: cache when the decoded images fit in ``SATA_FRAME_CACHE_MAX_GB``),
   ``1`` (always), ``0`` (never: LeRobot's own data path, apart from ``sata.experiments.train_entry``'s
   action-chunk fix).
-- ``SATA_FRAME_CACHE_MAX_GB``: the size limit of ``auto``, default 4.
+- ``SATA_FRAME_CACHE_MAX_GB``: the size limit of ``auto``. Default: half of the memory available when the
+  dataset is opened (``MemAvailable`` of ``/proc/meminfo``), capped by 80 % of the free space of ``/dev/shm``
+  (the shared memory the cache lives in), and never under 4 GB (``default_max_bytes``). Session 22 found the
+  old fixed 4 GB too small for 600 ``usb_mate`` demonstrations (4.9 GB of images): without the cache a step
+  took 3.2 s instead of 0.08 s.
 - ``SATA_FRAME_CACHE_UINT8``: ``0`` keeps float32 samples inside ``lerobot-train`` too (default: uint8 there,
   unless the dataset has image transforms, which run on float images).
 
@@ -56,7 +60,9 @@ import torch
 
 ENV = "SATA_FRAME_CACHE"
 ENV_MAX_GB = "SATA_FRAME_CACHE_MAX_GB"
-DEFAULT_MAX_GB = 4.0
+DEFAULT_MAX_GB = 4.0  # the floor of the default limit (and the limit where memory cannot be read)
+AVAILABLE_FRACTION = 0.5  # of MemAvailable, for the default limit
+SHM_FRACTION = 0.8  # of /dev/shm's free space, for the default limit
 
 log = logging.getLogger(__name__)
 
@@ -197,10 +203,50 @@ def _mode(env: str = ENV) -> str:
     return {"": "auto", "true": "1", "on": "1", "yes": "1", "false": "0", "off": "0", "no": "0"}.get(mode, mode)
 
 
+def _mem_available_bytes(meminfo: str = "/proc/meminfo") -> int | None:
+    """``MemAvailable`` of ``meminfo`` in bytes, or None where it cannot be read (not Linux)."""
+    try:
+        with open(meminfo) as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024  # the file gives kB
+    except (OSError, ValueError, IndexError):
+        return None
+    return None
+
+
+def _free_bytes(path: str) -> int | None:
+    try:
+        st = os.statvfs(path)
+    except (OSError, AttributeError):
+        return None
+    return st.f_bavail * st.f_frsize
+
+
+def default_max_bytes(meminfo: str = "/proc/meminfo", shm: str = "/dev/shm") -> int:
+    """The size limit of ``SATA_FRAME_CACHE=auto``: ``SATA_FRAME_CACHE_MAX_GB`` where set, else half of the
+    available memory, at most 80 % of ``shm``'s free space, at least ``DEFAULT_MAX_GB``."""
+    env = os.environ.get(ENV_MAX_GB, "").strip()
+    if env:
+        try:
+            return int(float(env) * 2**30)
+        except ValueError:
+            raise ValueError(f"{ENV_MAX_GB}={env!r}: expected a number of GB, e.g. 8") from None
+    floor = int(DEFAULT_MAX_GB * 2**30)
+    avail = _mem_available_bytes(meminfo)
+    if avail is None:
+        return floor
+    limit = int(AVAILABLE_FRACTION * avail)
+    shm_free = _free_bytes(shm)
+    if shm_free is not None:
+        limit = min(limit, int(SHM_FRACTION * shm_free))
+    return max(floor, limit)
+
+
 def attach_frame_cache(dataset, max_bytes: int | None = None, force: bool = False, uint8_images: bool = False) -> bool:
     """Decodes the images of a ``LeRobotDataset`` once and makes its reader serve samples from that cache.
     Returns whether the cache is now in use (False, with the reason logged, where it does not apply or the
-    decoded images would exceed ``max_bytes``, default ``SATA_FRAME_CACHE_MAX_GB``). ``force`` ignores the
+    decoded images would exceed ``max_bytes``, default ``default_max_bytes()``). ``force`` ignores the
     size limit. ``uint8_images``: the cached images come out as (C, H, W) uint8, for a consumer that divides
     by 255 itself (``lerobot-train``'s loop does; see ``_make_dataset_with_cache``); refused (False kept) when
     the dataset has image transforms, which run on float images."""
@@ -226,9 +272,10 @@ def attach_frame_cache(dataset, max_bytes: int | None = None, force: bool = Fals
         return False
     size = decoded_bytes(dataset, keys)
     if max_bytes is None:
-        max_bytes = int(float(os.environ.get(ENV_MAX_GB, DEFAULT_MAX_GB)) * 2**30)
+        max_bytes = default_max_bytes()
     if size > max_bytes and not force:
-        log.warning("frame cache: %.2f GB of decoded images exceeds %.2f GB (%s); not cached",
+        log.warning("frame cache: %.2f GB of decoded images exceeds %.2f GB (set %s to raise it; without the cache "
+                    "every sample decodes its PNGs, many times slower); not cached",
                     size / 2**30, max_bytes / 2**30, ENV_MAX_GB)  # fmt: skip
         return False
     t0 = time.perf_counter()
