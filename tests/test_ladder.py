@@ -62,6 +62,28 @@ def test_privileged_state_is_mujocos_object_poses_in_the_base_frame(task):
     assert ENV_STATE_KEY not in make(task, cameras=()).observation_space.spaces
 
 
+def test_usb_mate_plug_in_port_is_mujocos_relative_pose():
+    """``privileged_plug_in_port`` appends the plug's pose in the port body's frame, from MuJoCo's body poses;
+    the first 18 entries and the joint velocities stay where they were."""
+    env = make("usb_mate", cameras=(), privileged_state=True, privileged_plug_in_port=True, plug_postures=6)
+    obs, _ = env.reset(seed=5)
+    expert = env.make_expert()
+    expert.reset()
+    for _ in range(60):
+        obs, *_ = env.step(expert.act(obs))
+    s, d = obs[ENV_STATE_KEY], env.data
+    assert env.privileged_dim == 27 and s.shape == (27 + len(env.joint_names),)
+    T_port = np.eye(4)
+    T_port[:3, :3], T_port[:3, 3] = d.body("port").xmat.reshape(3, 3), d.body("port").xpos
+    np.testing.assert_allclose(s[18:27], _pose9_from_mujoco(d, "plug", T_port), atol=1e-5)
+    T_palm = np.eye(4)
+    T_palm[:3, :3], T_palm[:3, 3] = d.body("right_palm").xmat.reshape(3, 3), d.body("right_palm").xpos
+    np.testing.assert_allclose(s[9:18], _pose9_from_mujoco(d, "plug", T_palm), atol=1e-5)
+    qvel = [d.qvel[env.model.jnt_dofadr[env.model.joint(j).id]] for j in env.joint_names]
+    np.testing.assert_allclose(s[27:], qvel, rtol=1e-6, atol=1e-6)
+    env.close()
+
+
 def _actions_until_contact(kind: str, seed: int, **config) -> list[np.ndarray]:
     env = make("card_slide", cameras=(), **config)
     obs, _ = env.reset(seed=seed)

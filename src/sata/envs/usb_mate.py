@@ -83,6 +83,10 @@ class UsbMateConfig(TaskConfig):
     # pinches whose pinch point sits elsewhere in the palm, so where the pads are (SaTA's anchor) differs between
     # episodes as it does between a real hand's retrievals.
     plug_postures: int = 0
+    # Privileged state (``--privileged-state``) only: append the plug's pose in the port body's frame (``pose9``,
+    # 9 entries after the two in-hand poses), the relative pose the experts servo on, so that rung 0 does not
+    # have to compose it from the arms' joint states and the in-hand poses (docs/results.md, session 23).
+    privileged_plug_in_port: bool = False
     # Port body in the left pinch: the plate's centre at the pinch, then uniform offsets and yaw per episode.
     port_offset_x_m: float = 0.003
     port_offset_y_m: float = 0.002
@@ -100,7 +104,10 @@ class UsbMateEnv(SataEnv):
     task_description = "Mate the USB-C plug held in the right hand with the port held in the left hand."
     config_class = UsbMateConfig
     held_bodies = (("port", "left_"), ("plug", "right_"))
-    privileged_dim = 18
+
+    @property
+    def privileged_dim(self) -> int:
+        return 27 if self.config.privileged_plug_in_port else 18
 
     def add_objects(self, spec: mujoco.MjSpec) -> None:
         c = self.config
@@ -246,10 +253,11 @@ class UsbMateEnv(SataEnv):
 
     def privileged_state(self) -> np.ndarray:
         """The port body's pose in the left palm and the plug's pose in the right palm (the in-hand poses), each
-        ``pose9``."""
-        return np.r_[pose9(self.object_in_palm("port", "left_")), pose9(self.object_in_palm("plug", "right_"))].astype(
-            np.float32
-        )
+        ``pose9``; with ``privileged_plug_in_port``, then the plug's pose in the port body's frame (``pose9``)."""
+        parts = [pose9(self.object_in_palm("port", "left_")), pose9(self.object_in_palm("plug", "right_"))]
+        if self.config.privileged_plug_in_port:
+            parts.append(pose9(np.linalg.solve(self.body_pose("port"), self.body_pose("plug"))))
+        return np.concatenate(parts).astype(np.float32)
 
     expert_kinds = ("privileged", "blind", "observed")
 
