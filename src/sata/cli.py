@@ -539,6 +539,13 @@ def _collect_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--workers", type=int, default=1,
                    help="processes that record in parallel, each into its own shard, merged at the end; the same "
                    "episodes as one process (default: 1)")  # fmt: skip
+    p.add_argument("--dart-noise", nargs=2, type=float, metavar=("M", "RAD"),
+                   help="DART demonstrations (sata.data.dart): run the expert's actions with Ornstein-Uhlenbeck "
+                   "noise on each arm's joints (std M metres on x/y/z, RAD radians on yaw/pitch/roll) and record "
+                   "its clean actions, so the data shows recoveries from off-path states")  # fmt: skip
+    p.add_argument("--dart-tau-s", type=float, default=0.3, help="the DART noise's correlation time (s)")
+    p.add_argument("--dart-quiet-phases", nargs="*", default=(), metavar="PHASE",
+                   help="expert phases in which the DART noise decays to zero (e.g. usb_mate's insert)")  # fmt: skip
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -570,11 +577,16 @@ def _run_collect(args: argparse.Namespace) -> int:
     if args.hold_after_success:
         overrides["hold_after_success_s"] = args.hold_after_success
     try:
+        from sata.data.dart import DartNoise
+
+        dart = None if args.dart_noise is None else DartNoise(
+            *args.dart_noise, tau_s=args.dart_tau_s, quiet_phases=tuple(args.dart_quiet_phases)
+        )
         root = collect(args.task, args.episodes, args.out, blind=args.blind, repo_id=args.repo_id,
                        seed_start=args.seed_start, camera_video=args.camera_video, progress=not args.no_progress,
                        commit_every=args.commit_every,
                        env_overrides=overrides or None,
-                       expert=args.expert, workers=args.workers)  # fmt: skip
+                       expert=args.expert, workers=args.workers, dart=dart)  # fmt: skip
     except (CollectionMismatchError, SeedRangeError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

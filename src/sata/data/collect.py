@@ -30,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from sata.data.dart import DartNoise
 from sata.data.seeds import collection_seeds
 from sata.utils.io import atomic_write_json, sha256_file
 
@@ -481,6 +482,7 @@ def collect(
     env_overrides: dict | None = None,
     expert: str | None = None,
     workers: int = 1,
+    dart: DartNoise | None = None,
 ) -> Path:
     """Records ``episodes`` successful expert episodes of ``task`` into a LeRobot v3 dataset at ``out_dir``.
 
@@ -494,7 +496,8 @@ def collect(
     ``blind``; ``observed``: acting only on what the policy observes); it is recorded in ``meta/sata.json``.
     ``workers`` > 1 runs the episodes in that many processes, each recording into its own shard, then merges
     the shards (``sata.data.collect_parallel``): the same episodes (seeds) as one process records.
-    Returns ``out_dir``."""
+    ``dart`` (``sata.data.dart.DartNoise``) runs the expert's actions with arm noise and records its clean
+    actions (recorded in ``meta/sata.json`` as ``expert.dart``). Returns ``out_dir``."""
     if episodes < 0 or commit_every < 1 or workers < 1:
         raise ValueError(f"need episodes >= 0, commit_every >= 1 and workers >= 1, got {episodes}, {commit_every}, "
                          f"{workers}")  # fmt: skip
@@ -517,6 +520,9 @@ def collect(
         expert_record = {"kind": "scripted", "blind": kind == "blind"}
         if kind not in ("privileged", "blind"):
             expert_record["expert"] = kind
+        if dart is not None:
+            expert_record["dart"] = dart.to_json()
+            make_expert_of(env, kind, expert_record["dart"])  # an expert that cannot take the noise fails here
         want = {
             "task": task,
             "task_description": str(u.task_description),
@@ -602,15 +608,22 @@ class SequentialSeeds:
         return "save" if bool(info.get("is_success", False)) else "fail"
 
 
-def make_expert_of(env, kind: str):
+def make_expert_of(env, kind: str, dart: dict | None = None):
+    """The task's expert of ``kind``; with ``dart`` (``DartNoise`` fields, as recorded in ``meta/sata.json``) it
+    runs its actions with arm noise and records the clean ones (``sata.data.dart``)."""
     u = env.unwrapped
-    return u.make_expert(kind=kind) if kind not in ("privileged", "blind") else u.make_expert(blind=kind == "blind")
+    expert = u.make_expert(kind=kind) if kind not in ("privileged", "blind") else u.make_expert(blind=kind == "blind")
+    if dart:
+        from sata.data.dart import DartExpert, DartNoise
+
+        expert = DartExpert(env, expert, DartNoise.from_json(dart))
+    return expert
 
 
 def _record(env, state, root, episodes, features, kind, progress, commit_every) -> None:
     from tqdm import tqdm
 
-    expert = make_expert_of(env, kind)
+    expert = make_expert_of(env, kind, state["expert"].get("dart"))
     bar = tqdm(total=episodes, initial=len(state["episodes"]), desc=state["task"], unit="ep", disable=not progress)
 
     def postfix():

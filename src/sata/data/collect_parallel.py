@@ -75,7 +75,7 @@ def _worker(conn: Connection, shard_root: Path, task: str, env_factory, env_over
 
             env = (env_factory or default_env_factory)(task)
         state = open_collection(shard_root, want, repo_id, features, camera_video)
-        expert = make_expert_of(env, kind)
+        expert = make_expert_of(env, kind, want["expert"].get("dart"))
         record_sessions(env, expert, state, shard_root, features, commit_every, _CoordinatedSeeds(conn))
         conn.send(("stopped",))
     except KeyboardInterrupt:
