@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import sys
+from pathlib import Path
 
 import numpy as np
 
@@ -20,7 +21,7 @@ from sata import envs
 
 def main() -> None:
     for path in sys.argv[1:]:
-        d = json.load(open(path))
+        d = json.loads(Path(path).read_text())
         env = envs.make("usb_mate", cameras=(), **d["env_overrides"])
         by: dict[int, list] = {}
         for r in d["episode_records"]:
