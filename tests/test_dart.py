@@ -19,12 +19,12 @@ NAMES = [*ARMS[:6], "left_thumb_a", *ARMS[6:], "right_index_a"]  # two arms and 
 
 class _Expert:
     def __init__(self, n: int, phase: str | None = "approach"):
-        self.n, self.resets = n, 0
+        self.n = n
         if phase is not None:
             self.phase = phase
 
     def reset(self):
-        self.resets += 1
+        pass
 
     def act(self, obs=None):
         return np.zeros(self.n, dtype=np.float32)

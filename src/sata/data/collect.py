@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from sata.data.dart import DartNoise
+from sata.data.dart import DartExpert, DartNoise
 from sata.data.seeds import collection_seeds
 from sata.utils.io import atomic_write_json, sha256_file
 
@@ -614,8 +614,6 @@ def make_expert_of(env, kind: str, dart: dict | None = None):
     u = env.unwrapped
     expert = u.make_expert(kind=kind) if kind not in ("privileged", "blind") else u.make_expert(blind=kind == "blind")
     if dart:
-        from sata.data.dart import DartExpert, DartNoise
-
         expert = DartExpert(env, expert, DartNoise.from_json(dart))
     return expert
 

@@ -70,6 +70,8 @@ class DartExpert:
             raise ValueError(f"DART noise with quiet_phases {list(self.noise.quiet_phases)} needs an expert with a "
                              f"'phase'; {type(self.expert).__name__} has none")  # fmt: skip
         seed = self.env.episode_seed
+        # The episode's seed with a salt of its own (the experts' demonstrator noise uses 7), so the noise is
+        # reproducible per episode and independent of every other draw.
         self.rng = np.random.default_rng([0 if seed is None else seed, 29])
         # Started from its stationary distribution, so the first steps are perturbed as much as the rest.
         self._n = self._std * self.rng.standard_normal(len(self._idx))
