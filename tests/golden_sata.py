@@ -22,8 +22,10 @@ GOLDEN_FAST_DROPOUT = Path(__file__).parent / "golden" / "sata_cpu_tiny_fast_dro
 
 def compute(fast_dropout: bool = False) -> dict[str, torch.Tensor]:
     torch.set_num_threads(1)
-    # camera_shift_px=4: the golden files were recorded with the shift (the cpu size's default until session 7).
-    policy = make_policy("sata", seed=0, cpu_fast_dropout=fast_dropout, camera_shift_px=4)
+    # camera_shift_px=4: the golden files were recorded with the shift (the cpu size's default until session 7);
+    # width 64 and dropout 0.1: the cpu size's until session 25 (dropout is what the fast-dropout file checks).
+    policy = make_policy("sata", seed=0, cpu_fast_dropout=fast_dropout, camera_shift_px=4, dim_model=64,
+                         dim_feedforward=256, dropout=0.1, optimizer_lr=1e-4)  # fmt: skip
     batch = make_batch(policy.config, seed=0)
     policy.train()
     torch.manual_seed(1)  # the cVAE's sample and dropout

@@ -29,7 +29,10 @@ def test_tiny_benchmark_end_to_end(tmp_path):
         config = json.loads((rdir / "config.json").read_text())
         assert (config["task"], config["method"], config["seed"], config["steps"], config["batch_size"]) == (
             "usb_insert", method, 0, 2, 2)  # fmt: skip
-        assert config["lr"] == 1e-4 and config["demos"] == 2 and config["eval_env_overrides"] == {"episode_s": 1.0}
+        assert config["lr"] == 1e-3 and config["demos"] == 2 and config["eval_env_overrides"] == {"episode_s": 1.0}
+        # The cpu size's recipe reached lerobot-train: Adam at 1e-3 under the cosine schedule (session 25).
+        train_cfg = json.loads((rdir / "train/checkpoints/last/pretrained_model/train_config.json").read_text())
+        assert train_cfg["optimizer"]["lr"] == 1e-3 and train_cfg["scheduler"]["type"] == "sata_cosine"
         assert config["dataset"]["frames"] == sum(e["frames"] for e in data["episodes"])
         assert f"--policy.method={method}" in config["train_command"] and "--seed=0" in config["train_command"]
         assert (rdir / "train/checkpoints/last/pretrained_model/config.json").is_file()

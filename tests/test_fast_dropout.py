@@ -104,7 +104,7 @@ def test_policy_loss_has_the_same_distribution_as_with_torch_dropout():
     """The training loss over 40 dropout draws: the means agree within 4 standard errors."""
     losses = {}
     for fast in (False, True):
-        policy = make_policy("sata", seed=0, cpu_fast_dropout=fast)
+        policy = make_policy("sata", seed=0, cpu_fast_dropout=fast, dropout=0.1)
         batch = make_batch(policy.config, B=8)
         policy.train()
         values = []

@@ -1,6 +1,6 @@
-"""The cpu preset's optional learning-rate schedule (``--policy.lr_schedule=cosine``) as lerobot-train builds
+"""The learning-rate schedule (``--policy.lr_schedule=cosine``, the cpu size's default) as lerobot-train builds
 it: the lr of every optimizer step against the formula written out by hand, and its survival of a resume
-(LeRobot rebuilds the scheduler from the saved train_config.json)."""
+(LeRobot rebuilds the scheduler from the saved train_config.json); the sizes' defaults."""
 
 import itertools
 import math
@@ -30,7 +30,7 @@ def _lrs_of_each_step(cfg: TrainPipelineConfig) -> list[float]:
 
 
 def test_cosine_schedule_warms_up_then_ends_at_final_lr_on_the_last_step(tmp_path):
-    cfg = draccus.parse(TrainPipelineConfig, args=[*ARGS, "--policy.lr_schedule=cosine",
+    cfg = draccus.parse(TrainPipelineConfig, args=[*ARGS, "--policy.lr_schedule=cosine", "--policy.optimizer_lr=1e-4",
                                                    "--policy.lr_warmup_steps=10", "--policy.lr_final=2e-5",
                                                    f"--output_dir={tmp_path / 'run'}"])  # fmt: skip
     cfg.validate()
@@ -54,15 +54,29 @@ def test_cosine_schedule_warms_up_then_ends_at_final_lr_on_the_last_step(tmp_pat
     assert _lrs_of_each_step(again) == pytest.approx(lrs)
 
 
-def test_constant_is_the_default_and_has_no_scheduler(tmp_path):
-    cfg = draccus.parse(TrainPipelineConfig, args=[*ARGS, f"--output_dir={tmp_path / 'run'}"])
+def test_paper_size_is_constant_and_has_no_scheduler(tmp_path):
+    cfg = draccus.parse(TrainPipelineConfig, args=[*ARGS, "--policy.size=paper", f"--output_dir={tmp_path / 'run'}"])
     cfg.validate()
     assert cfg.policy.lr_schedule == "constant" and cfg.scheduler is None
+    assert cfg.optimizer.lr == 1e-4  # the paper's Adam
+
+
+def test_cpu_size_defaults_to_the_cosine_recipe_with_a_capped_warm_up(tmp_path):
+    cfg = draccus.parse(TrainPipelineConfig, args=[*ARGS, f"--output_dir={tmp_path / 'run'}"])
+    cfg.validate()
+    assert cfg.scheduler.type == "sata_cosine" and cfg.optimizer.lr == 1e-3
+    assert cfg.policy.lr_warmup_steps == 500
+    lrs = _lrs_of_each_step(cfg)  # 111 steps: the 500-step warm-up is capped at a tenth of the run, 11 steps
+    assert lrs[0] == pytest.approx(1e-3 / 12) and lrs[10] == pytest.approx(1e-3 * 11 / 12)
+    assert lrs[11] == pytest.approx(1e-3) and lrs[110] == pytest.approx(1e-5)
+    # An explicit size-independent choice still wins over the size's default.
+    flat = SataConfig(lr_schedule="constant", optimizer_lr=3e-4)
+    assert flat.lr_schedule == "constant" and flat.optimizer_lr == 3e-4 and flat.get_scheduler_preset() is None
 
 
 @pytest.mark.parametrize(("kwargs", "message"), [
     ({"lr_schedule": "linear"}, "unknown lr_schedule 'linear'; known: constant, cosine"),
-    ({"lr_schedule": "cosine", "lr_final": 2e-4}, "lr_final=0.0002: expected in (0, optimizer_lr=0.0001]"),
+    ({"lr_schedule": "cosine", "lr_final": 2e-3}, "lr_final=0.002: expected in (0, optimizer_lr=0.001]"),
     ({"lr_schedule": "cosine", "lr_warmup_steps": -1}, "lr_warmup_steps=-1: expected >= 0"),
 ])  # fmt: skip
 def test_schedule_fields_are_checked(kwargs, message):

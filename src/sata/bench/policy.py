@@ -91,6 +91,7 @@ def _stock_act(inputs, outputs, cfg: SataConfig, device: str):
         dim_model=cfg.dim_model, n_heads=cfg.n_heads, dim_feedforward=cfg.dim_feedforward,
         n_encoder_layers=cfg.n_encoder_layers, n_decoder_layers=cfg.n_decoder_layers,
         n_vae_encoder_layers=cfg.n_vae_encoder_layers, chunk_size=cfg.chunk_size, n_action_steps=cfg.n_action_steps,
+        dropout=cfg.dropout,
     )  # fmt: skip
     return ACTPolicy(act_cfg)
 

@@ -50,10 +50,13 @@ from pathlib import Path
 import torch
 
 from sata.bench.timing import environment, time_ms
+from sata.policies.sata.configuration_sata import SIZES
 
-# The cpu preset, stated for LeRobot's ACT (its widths and depths; ACT has only ResNet backbones).
-ACT_EQUAL_SIZE = {"dim_model": 64, "n_heads": 4, "dim_feedforward": 256, "n_encoder_layers": 2,
-                  "n_decoder_layers": 2, "n_vae_encoder_layers": 2, "chunk_size": 20, "n_action_steps": 10}  # fmt: skip
+# The cpu preset, stated for LeRobot's ACT (its widths, depths and dropout, read from SIZES["cpu"]; ACT has only
+# ResNet backbones).
+ACT_EQUAL_SIZE = {k: SIZES["cpu"][k] for k in ("dim_model", "n_heads", "dim_feedforward", "n_encoder_layers",
+                                               "n_decoder_layers", "n_vae_encoder_layers", "chunk_size",
+                                               "n_action_steps", "dropout")}  # fmt: skip
 # Today's configuration (before this benchmark): the fields whose cpu-preset defaults may change, and the
 # data path.
 BASELINE_POLICY = {"camera_pool": 0, "cpu_dtype": "float32", "channels_last": False, "cpu_fast_dropout": False,

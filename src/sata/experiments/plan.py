@@ -86,14 +86,16 @@ PRESETS: dict[str, Preset] = {
     # four of eight checkpoints (usb_mate plug-only, three seeds: sata 74 % at the fixed last step, 85 % chosen;
     # vision_only 25 % and 53 %; success swings between checkpoints 1,500 steps apart).
     # Its tasks: the learning issue's three (the one-handed usb_insert in place of usb_mate).
-    "cpu": Preset("cpu", "cpu", demos=200, epochs=20, batch_size=64, lr=1e-4, seeds=(0, 1, 2), eval_episodes=20,
+    # The optimizer: the cpu size's (Adam at 1e-3, a cosine to 1e-5 after 500 warm-up steps; session 24: the
+    # paper's constant 1e-4 underfits at this budget); the runs of sessions 8-23 used the constant 1e-4.
+    "cpu": Preset("cpu", "cpu", demos=200, epochs=20, batch_size=64, lr=1e-3, seeds=(0, 1, 2), eval_episodes=20,
                   tasks=("card_slide", "usb_insert", "bulb_install"), expert="auto",
                   privileged_state=True, hold_after_success_s=0.5, checkpoints=8, select_episodes=20, select_last=4,
                   inference={"n_action_steps": 1, "temporal_ensemble_coeff": 0.01},
-                  scaled_down="the cpu-size policy (narrow CNNs on 64x64 cameras and 16x16 pads, width 64, 2+2 "
-                  "layers, chunks of 20 predicted as offsets from the joint state), temporal ensembling (0.01) in "
-                  "evaluation"),
-    "demo": Preset("demo", "cpu", demos=16, epochs=0, batch_size=32, lr=1e-4, seeds=(0,), eval_episodes=5,
+                  scaled_down="the cpu-size policy (narrow CNNs on 64x64 cameras and 16x16 pads, width 128, 2+2 "
+                  "layers, no dropout, chunks of 20 predicted as offsets from the joint state), Adam at 1e-3 "
+                  "decayed by a cosine, temporal ensembling (0.01) in evaluation"),
+    "demo": Preset("demo", "cpu", demos=16, epochs=0, batch_size=32, lr=1e-3, seeds=(0,), eval_episodes=5,
                    steps=200, tasks=("usb_insert",), methods=("sata", "vision_only"), n_videos=1, checkpoints=1,
                    scaled_down="usb_insert only, sata and vision_only, 16 demonstrations, 200 training steps at "
                    "batch 32 (about 6 epochs), one seed, 5 evaluation episodes, the cpu-size policy: a "

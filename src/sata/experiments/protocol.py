@@ -98,8 +98,13 @@ def execute(cfg: BenchmarkConfig, executor: Executor, print_fn: Callable[[str], 
         batch = f"batch {cfg.batch_size}"
         if cfg.train_processes > 1:
             batch += f" ({cfg.train_processes} processes of {cfg.batch_size // cfg.train_processes})"
+        from sata.policies.sata.configuration_sata import SIZES, SataConfig  # here: it imports torch and LeRobot
+
+        size = SIZES[p.size]
+        schedule = (f" decayed by a cosine to {SataConfig.lr_final:g} after {size['lr_warmup_steps']} warm-up "
+                    f"steps (at most a tenth of the run)" if size.get("lr_schedule") == "cosine" else "")  # fmt: skip
         print_fn(f"[benchmark] preset {p.name!r}: {len(runs)} runs, {cfg.demos} demonstrations per task, "
-                 f"{cfg.recipe} at {batch}, Adam lr {cfg.lr:g}, {cfg.eval_episodes} evaluation episodes"
+                 f"{cfg.recipe} at {batch}, Adam lr {cfg.lr:g}{schedule}, {cfg.eval_episodes} evaluation episodes"
                  + (f" of the checkpoint chosen by {cfg.select_episodes} validation episodes of each of the last "
                     f"{p.select_last}" if cfg.select_episodes else "") + f", size "
                  f"{p.size!r}, device {cfg.device}; results in {out}"

@@ -42,8 +42,9 @@ class FusedAdamConfig(AdamConfig):
 @LRSchedulerConfig.register_subclass("sata_cosine")
 @dataclass
 class CosineToFinalSchedulerConfig(LRSchedulerConfig):
-    """Linear warm-up over ``num_warmup_steps``, then a half cosine from the optimizer's lr down to
-    ``final_lr`` exactly at the run's last step (``lerobot-train --steps``), whatever that number is.
+    """Linear warm-up over ``num_warmup_steps`` (at most a tenth of the run), then a half cosine from the
+    optimizer's lr down to ``final_lr`` exactly at the run's last step (``lerobot-train --steps``), whatever that
+    number is.
 
     LeRobot's ``cosine_decay_with_warmup`` needs its decay length in advance and rescales the warm-up when a run
     is shorter; this one always ends at the last step. Resuming a run with a larger ``--steps`` than it started
@@ -55,7 +56,9 @@ class CosineToFinalSchedulerConfig(LRSchedulerConfig):
     final_lr: float = 1e-5
 
     def build(self, optimizer: torch.optim.Optimizer, num_training_steps: int) -> LambdaLR:
-        warmup = int(self.num_warmup_steps or 0)
+        # The warm-up takes at most a tenth of the run, so that a short run (the demo's 200 steps, a test's
+        # few) still reaches the peak lr and decays from it.
+        warmup = min(int(self.num_warmup_steps or 0), int(num_training_steps) // 10)
         total = max(int(num_training_steps), warmup + 1)
         floor = self.final_lr / self.peak_lr
 
@@ -100,11 +103,17 @@ SIZES: dict[str, dict[str, object]] = {
     "paper": {"backbone": "resnet18", "tactile_backbone": "resnet18", "dim_model": 512, "n_heads": 8,
               "dim_feedforward": 3200, "n_encoder_layers": 4, "n_decoder_layers": 4, "n_vae_encoder_layers": 4,
               "chunk_size": 100, "n_action_steps": 100, "cnn_width": 64, "camera_pool": 0,
-              "action_residual": False},
-    # Small enough to train on two CPU cores: a narrow CNN, width 64, 2 encoder and 2 decoder layers.
-    "cpu": {"backbone": "cnn", "tactile_backbone": "cnn", "dim_model": 64, "n_heads": 4, "dim_feedforward": 256,
+              "action_residual": False, "dropout": 0.1, "optimizer_lr": 1e-4, "lr_schedule": "constant",
+              "lr_warmup_steps": 0},
+    # Small enough to train on two CPU cores: a narrow CNN, a transformer of width 128 with 2 encoder and 2
+    # decoder layers. The cpu recipe (docs/results.md, sessions 24-25): Adam at 1e-3, 500 steps of warm-up, a
+    # cosine down to lr_final at the last step, no dropout, width 128 (rung 0 on the varied-posture usb_mate:
+    # 1-4/40 at width 64 with the paper's constant 1e-4; 2-9/40 at width 64 with this optimizer; 11-15/40 at
+    # width 128, at 2.3x the cost of a width-64 transformer step).
+    "cpu": {"backbone": "cnn", "tactile_backbone": "cnn", "dim_model": 128, "n_heads": 4, "dim_feedforward": 512,
             "n_encoder_layers": 2, "n_decoder_layers": 2, "n_vae_encoder_layers": 2, "chunk_size": 20,
-            "n_action_steps": 10, "cnn_width": 32, "camera_pool": 4, "action_residual": True},
+            "n_action_steps": 10, "cnn_width": 32, "camera_pool": 4, "action_residual": True, "dropout": 0.0,
+            "optimizer_lr": 1e-3, "lr_schedule": "cosine", "lr_warmup_steps": 500},
 }  # fmt: skip
 
 TACTILE_MODES = ("none", "tokens")
@@ -225,7 +234,9 @@ class SataConfig(PreTrainedConfig):
     use_vae: bool = True
     latent_dim: int = 32
     n_vae_encoder_layers: int | None = None
-    dropout: float = 0.1
+    # None: the size's (ACT's 0.1 at paper; 0 at cpu, where the width-128 rung-0 runs of session 24 trained
+    # without it).
+    dropout: float | None = None
     kl_weight: float = 10.0
 
     # ---- execution (speed only; none of these changes the parameters or what a checkpoint contains)
@@ -294,8 +305,8 @@ class SataConfig(PreTrainedConfig):
     # actions and images (the pipeline) and for the state token (the model).
     normalization_std_floor: float = 1e-3
 
-    # ---- training (the paper: Adam at 1e-4)
-    optimizer_lr: float = 1e-4
+    # ---- training (the paper: Adam at 1e-4; None: the size's, 1e-4 at paper, 1e-3 at cpu)
+    optimizer_lr: float | None = None
     optimizer_weight_decay: float = 0.0
     # The preset optimizer (``sata_adam``, FusedAdamConfig) with torch's fused Adam kernel: None where the device
     # has one (CPU, CUDA), False for the Python loop (LeRobot's ``adam``). Speed only.
@@ -303,9 +314,10 @@ class SataConfig(PreTrainedConfig):
     # Learning-rate schedule of the preset: "constant" (the paper's Adam at 1e-4, no schedule) or "cosine"
     # (``sata_cosine``: ``lr_warmup_steps`` of linear warm-up, then a half cosine to ``lr_final`` at the run's
     # last step). A constant lr leaves success swinging between checkpoints 1,500 steps apart while the loss is
-    # flat (docs/results.md, session 18); decaying it is the usual remedy.
-    lr_schedule: str = "constant"
-    lr_warmup_steps: int = 0
+    # flat (docs/results.md, session 18); decaying it is the usual remedy. None: the size's ("constant" with no
+    # warm-up at paper; "cosine" after 500 warm-up steps at cpu, where a constant lr underfits: session 24).
+    lr_schedule: str | None = None
+    lr_warmup_steps: int | None = None
     lr_final: float = 1e-5
     # Exponential moving average of the weights for inference (diffusion_policy keeps one, decay up to 0.9999):
     # 0 = off; e.g. 0.999 averages over about the last 1,000 steps. Warm-up: min(ema_decay, (1+n)/(10+n)).
