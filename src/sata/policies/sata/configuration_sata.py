@@ -109,7 +109,7 @@ SIZES: dict[str, dict[str, object]] = {
     # decoder layers. The cpu recipe (docs/results.md, sessions 24-25): Adam at 1e-3, 500 steps of warm-up, a
     # cosine down to lr_final at the last step, no dropout, width 128 (rung 0 on the varied-posture usb_mate:
     # 1-4/40 at width 64 with the paper's constant 1e-4; 2-9/40 at width 64 with this optimizer; 11-15/40 at
-    # width 128, at 2.3x the cost of a width-64 transformer step).
+    # width 128). Width 128 costs 2.3x a width-64 update on rung 0 and about 2x on the image methods.
     "cpu": {"backbone": "cnn", "tactile_backbone": "cnn", "dim_model": 128, "n_heads": 4, "dim_feedforward": 512,
             "n_encoder_layers": 2, "n_decoder_layers": 2, "n_vae_encoder_layers": 2, "chunk_size": 20,
             "n_action_steps": 10, "cnn_width": 32, "camera_pool": 4, "action_residual": True, "dropout": 0.0,
