@@ -173,6 +173,13 @@ def test_experts_run_on_the_task_variant_env_names(tmp_path, capsys):
     assert "grasp_yw_rad" in capsys.readouterr().err
 
 
+def test_experts_past_the_collection_seeds_is_one_line(capsys):
+    """The experts run on collection seeds; an offset that leaves their range says so (no traceback)."""
+    assert main(["experts", "--task", "usb_insert", "--episodes", "2", "--seed-start", "1000000"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: collection seeds 1000000..1000001 would leave the collection range"), err
+
+
 def test_an_expert_a_task_lacks_is_named_with_the_ones_it_has(tmp_path, capsys):
     assert main(["collect", "--task", "usb_insert", "--episodes", "1", "--out", str(tmp_path / "d"),
                  "--expert", "observed", "--no-progress"]) == 2  # fmt: skip

@@ -305,10 +305,15 @@ def _run_experts(args: argparse.Namespace) -> int:
     if error := _check_env_overrides(args.task, overrides):
         print(f"error: {error}", file=sys.stderr)
         return 2
+    from sata.data.seeds import SeedRangeError
     from sata.eval.experts import experts_report, format_report
 
-    report = experts_report(args.task, args.episodes, workers=args.workers, seed_start=args.seed_start,
-                            env_overrides=overrides)  # fmt: skip
+    try:
+        report = experts_report(args.task, args.episodes, workers=args.workers, seed_start=args.seed_start,
+                                env_overrides=overrides)  # fmt: skip
+    except SeedRangeError as e:  # --seed-start past the collection seeds: one line, not a traceback
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     print(format_report(report))
     if args.json:
         from sata.utils.io import atomic_write_json
