@@ -1,7 +1,7 @@
 """The benchmark's executors and data-parallel training, tiny (usb_insert, 2 demonstrations, a few training steps
 at batch 2, one 1-second evaluation episode):
 
-- the demo preset, shortened, through the Ray executor on a local 2-CPU Ray instance writes the same evaluation
+- the smoke preset, shortened, through the Ray executor on a local 2-CPU Ray instance writes the same evaluation
   results, loss curves and tables as the local executor (the reference: the code path test_benchmark_e2e.py
   checks);
 - a benchmark killed mid-training under Ray leaves no training behind, and a rerun resumes it from its
@@ -57,18 +57,18 @@ def _results(out) -> dict:
 @pytest.fixture(scope="module")
 def local_benchmark(tmp_path_factory):
     out = tmp_path_factory.mktemp("local") / "bench"
-    summary = protocol.run_benchmark(out, "demo", print_fn=lambda s: None, **TINY)
+    summary = protocol.run_benchmark(out, "smoke", print_fn=lambda s: None, **TINY)
     assert [r["status"] for r in summary["runs"]] == ["ran", "ran"]
     return out
 
 
 def test_ray_executor_gives_the_local_executors_results(local_benchmark, tmp_path):
-    """The shortened demo preset on a local 2-CPU Ray instance (both trainings side by side): the same weights,
+    """The shortened smoke preset on a local 2-CPU Ray instance (both trainings side by side): the same weights,
     evaluations, loss curves and tables as the local executor."""
     out = tmp_path / "bench"
     lines: list[str] = []
     ray_options = {"executor": "ray", "executor_options": {"num_cpus": 2}}
-    summary = protocol.run_benchmark(out, "demo", print_fn=lines.append, **ray_options, **TINY)
+    summary = protocol.run_benchmark(out, "smoke", print_fn=lines.append, **ray_options, **TINY)
     assert [(r["key"], r["status"]) for r in summary["runs"]] == [(k, "ran") for k in RUNS]
     assert summary["failed"] == []
     assert _results(out) == _results(local_benchmark)
@@ -143,7 +143,7 @@ def test_killed_under_ray_resumes(local_benchmark, tmp_path):
     bad = out / "runs/usb_insert/vision_only/seed0"
     bad.mkdir(parents=True)
     (bad / "notes.txt").write_text("not a run")
-    args = [sys.executable, "-m", "sata.cli", "benchmark", "--preset", "demo", "--out", str(out), "--executor", "ray",
+    args = [sys.executable, "-m", "sata.cli", "benchmark", "--preset", "smoke", "--out", str(out), "--executor", "ray",
             "--ray-cpus", "2", "--demos", "2", "--steps", "99", "--checkpoints", "3", "--batch-size", "2",
             "--eval-episodes", "1", "--eval-env", "episode_s=1.0", "--videos", "0"]  # fmt: skip
     rdir = out / "runs/usb_insert/sata/seed0"
@@ -187,7 +187,7 @@ def test_two_process_accelerate_training_on_cpu(local_benchmark, tmp_path):
     meta = json.loads((data_root / "meta/sata.json").read_text())
     data = {"root": str(data_root), "repo_id": meta["repo_id"], "episodes": [0, 1], "expert": "privileged",
             "all_episodes": True, "frames": sum(e["frames"] for e in meta["episodes"])}  # fmt: skip
-    preset = dataclasses.replace(protocol.PRESETS["demo"], checkpoints=1)
+    preset = dataclasses.replace(protocol.PRESETS["smoke"], checkpoints=1)
     spec = protocol.RunSpec("usb_insert", "sata", 0)
     config = protocol.resolve_config(spec, preset, data, demos=2, epochs=None, steps=12, batch_size=4, lr=1e-4,
                                      device="cpu", eval_episodes=1)  # fmt: skip

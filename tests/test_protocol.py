@@ -29,6 +29,19 @@ def test_parse_loss_counts_steps_from_the_session_markers():
     assert loss["l1_loss"] == [None, 0.567, None, None]
 
 
+def test_parse_loss_of_a_session_resumed_between_log_steps():
+    """lerobot-train logs at the steps divisible by log_freq: a session resumed from step 1,500 with log_freq
+    200 logs first at 1,600 (not 1,700), and the resumed values replace the first session's from there."""
+    line = "INFO ot_train.py:641 step:{} smpl:1 ep:1 epch:0.1 loss:{} grdn:1.0 lr:1.0e-04 updt_s:0.5 data_s:0.1"
+    first = [line.format(s, float(s)) for s in (200, 400, 600, 800, 1000, 1200, 1400, 1600)]  # killed after 1,600
+    second = [line.format("2K", 10.0 + k) for k in range(3)]  # 1,600, 1,800, 2,000, printed as LeRobot rounds them
+    log = "\n".join(["[sata benchmark] session start_step=0 log_freq=200", *first,
+                      "[sata benchmark] session start_step=1500 log_freq=200", *second])  # fmt: skip
+    loss = protocol.parse_loss(log)
+    assert loss["steps"] == [200, 400, 600, 800, 1000, 1200, 1400, 1600, 1800, 2000]
+    assert loss["loss"][-4:] == [1400.0, 10.0, 11.0, 12.0]
+
+
 def test_steps_for_epochs():
     assert protocol.steps_for(20, 1100, 64) == 344  # ceil(20 * 1100 / 64) = ceil(343.75)
     assert protocol.steps_for(10, 64, 64) == 10
@@ -128,3 +141,34 @@ def test_env_overrides_reach_collection_and_evaluation(tmp_path):
     envs = plan.run_envs(transfer, spec)
     assert envs.source == {"fan_offset_deg": 0, **source}
     assert envs.target == {"fan_offset_deg": 0, **target} and envs.source_eval == {"fan_offset_deg": 0, **source}
+
+
+def test_a_presets_overrides_of_one_task_and_one_method(tmp_path):
+    """The demo preset's env overrides reach only usb_mate (collection folder, evaluation) and its policy
+    overrides only sata's lerobot-train command; the benchmark's own overrides go over both."""
+    from sata.experiments.steps import prepare_run
+
+    cfg = protocol.BenchmarkConfig(out=tmp_path, preset="demo", methods=["sata", "vision_only"])
+    runs = cfg.runs()
+    assert [r.key for r in runs] == ["usb_mate/sata/seed0", "usb_mate/vision_only/seed0"]
+    envs = plan.run_envs(cfg, runs[0])
+    assert envs.source == plan.DEMO_USB_MATE_ENV and envs.target == plan.DEMO_USB_MATE_ENV
+    (job,) = plan.dataset_jobs(cfg, runs)
+    assert job.expert == "observed" and job.collect_overrides["hold_after_success_s"] == 0.5
+    assert job.root.name == ("usb_mate+expert=observed+hold=0.5s@base_offset_m=0x0x0_base_yaw_rad=0.0_"
+                             "port_offset_x_m=0.0_port_offset_y_m=0.0_port_yaw_rad=0.0")  # fmt: skip
+    data = {"root": str(job.root), "repo_id": "local/x", "episodes": [0], "frames": 100, "all_episodes": True}
+    sata, vision = (prepare_run(cfg, spec, i + 1, data) for i, spec in enumerate(runs))
+    assert "--policy.use_cameras=False" in sata.config["train_command"]
+    assert sata.config["policy_overrides"] == {"use_cameras": False}
+    assert not any("use_cameras" in a for a in vision.config["train_command"])
+    assert sata.config["eval_env_overrides"] == plan.DEMO_USB_MATE_ENV
+    # Another task gets none of the demo's usb_mate overrides.
+    other = protocol.BenchmarkConfig(out=tmp_path, preset="demo", tasks=["card_slide"])
+    assert plan.run_envs(other, other.runs()[0]).source is None
+    # The benchmark's overrides go over the preset's.
+    mine = protocol.BenchmarkConfig(out=tmp_path / "b", preset="demo", env_overrides={"port_yaw_rad": 0.1},
+                                    policy_overrides={"use_cameras": True})  # fmt: skip
+    (spec,) = mine.runs()
+    assert plan.run_envs(mine, spec).source == {**plan.DEMO_USB_MATE_ENV, "port_yaw_rad": 0.1}
+    assert prepare_run(mine, spec, 1, data).config["policy_overrides"] == {"use_cameras": True}

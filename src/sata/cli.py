@@ -741,9 +741,9 @@ def _env_override(text: str) -> tuple[str, object]:
 
 
 def _benchmark_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--preset", choices=("cpu", "paper", "demo"), default="cpu",
+    p.add_argument("--preset", choices=("cpu", "paper", "demo", "smoke"), default="cpu",
                    help="the protocol: paper (200 demos, 20 epochs, 3 seeds, paper-size policy), cpu (scaled down to "
-                   "two CPU cores; it says how) or demo")  # fmt: skip
+                   "two CPU cores; it says how), demo (sata demo's) or smoke (the pipeline in minutes)")  # fmt: skip
     p.add_argument("--out", required=True, help="benchmark folder: data/, runs/, transfer/, tables/")
     p.add_argument("--experiment", choices=("main", "transfer"), default="main",
                    help="main: Tables I and II; transfer: train with the arm base in one region, evaluate in "
@@ -956,7 +956,8 @@ COMMANDS_EXPERIMENTS: dict[str, Command] = {
     "benchmark": Command("the paper's protocol: collect, train (lerobot-train), evaluate every (task, method, seed); "
                          "tables", _benchmark_arguments, _run_benchmark),
     "tables": Command("Tables I, II, transfer and plots from a benchmark's JSON files", _tables_arguments, _run_tables),
-    "demo": Command("usb_insert in 15 minutes on a CPU: collect, train sata and vision_only, evaluate, video",
+    "demo": Command("a sata policy that learns in 15 minutes on a CPU (usb_mate, the plug's pose in the hand "
+                    "varying): collect, train, evaluate 20 episodes, video",
                     _demo_arguments, _run_demo),
 }  # fmt: skip
 

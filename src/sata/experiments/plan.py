@@ -68,10 +68,28 @@ class Preset:
     select_episodes: int = 0
     select_last: int = 4
     scaled_down: str = ""  # what differs from the paper's recipe, said in the output and in the tables
+    # Task config overrides of one task's collection and evaluation ({task: {field: value}};
+    # ``BenchmarkConfig.env_overrides`` go over them): the demo's usb_mate with both arms' bases and the port at
+    # their nominal poses.
+    env_overrides: dict = field(default_factory=dict)
+    # Extra ``--policy.KEY=VALUE`` of lerobot-train for one method ({method: {key: value}}; the benchmark's
+    # ``policy_overrides`` go over them): the demo's ``sata`` without cameras.
+    method_policy_overrides: dict = field(default_factory=dict)
+    collect_workers: int = 1  # processes that record a dataset (sata.data.collect_parallel), merged at the end
+    # Priors of the time estimates (sata.experiments.progress.Estimator) where the preset's runs differ from the
+    # cpu size's (None: the Estimator's own): a training step at batch 64 (s), a recorded demonstration (s).
+    step_s_prior: float | None = None
+    demo_s_prior: float | None = None
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
 
+
+# The demo's usb_mate: both arms' bases and the port at their nominal poses, so that what varies between episodes
+# is the plug's pose in the right hand (the "plug-only" variant of docs/results.md sessions 17-20).
+DEMO_USB_MATE_ENV = {"base_offset_m": [0.0, 0.0, 0.0], "base_yaw_rad": 0.0, "port_offset_x_m": 0.0,
+                     "port_offset_y_m": 0.0, "port_yaw_rad": 0.0}  # fmt: skip
+DEMO_STEPS = 3000
 
 PRESETS: dict[str, Preset] = {
     # The paper's three tasks (its USB-C row is the bimanual usb_mate). Its checkpoint: chosen by rollouts on
@@ -95,11 +113,31 @@ PRESETS: dict[str, Preset] = {
                   scaled_down="the cpu-size policy (narrow CNNs on 64x64 cameras and 16x16 pads, width 128, 2+2 "
                   "layers, no dropout, chunks of 20 predicted as offsets from the joint state), Adam at 1e-3 "
                   "decayed by a cosine, temporal ensembling (0.01) in evaluation"),
-    "demo": Preset("demo", "cpu", demos=16, epochs=0, batch_size=32, lr=1e-3, seeds=(0,), eval_episodes=5,
-                   steps=200, tasks=("usb_insert",), methods=("sata", "vision_only"), n_videos=1, checkpoints=1,
-                   scaled_down="usb_insert only, sata and vision_only, 16 demonstrations, 200 training steps at "
-                   "batch 32 (about 6 epochs), one seed, 5 evaluation episodes, the cpu-size policy: a "
-                   "15-minute demonstration of the pipeline, not a measurement"),
+    # `sata demo`: a policy that learns in 15 minutes on two CPU cores (docs/experiments.md, "sata demo"). The
+    # task: usb_mate with both arms' bases and the port at their nominal poses, so that what varies is the
+    # plug's pose in the right hand, which touch tells (docs/results.md sessions 17-20: sata 85 %, vision_only
+    # 53 % at 12,000 steps on 200 demonstrations). The policy: sata at the cpu size without cameras (its pads'
+    # tokens, their anchors and the joint state: without the three cameras' CNNs and tokens a step at batch 32
+    # takes 0.12 s of update on an idle core, and the approach they would show is fixed here), trained on the
+    # observed expert's demonstrations: 85 % and 75 % on two training seeds, 0 % at 1,500 steps (session 27).
+    "demo": Preset("demo", "cpu", demos=60, epochs=0, batch_size=32, lr=1e-3, seeds=(0,), eval_episodes=20,
+                   steps=DEMO_STEPS, tasks=("usb_mate",), methods=("sata",), n_videos=1, checkpoints=1,
+                   expert="observed", hold_after_success_s=0.5,
+                   inference={"n_action_steps": 1, "temporal_ensemble_coeff": 0.01},
+                   env_overrides={"usb_mate": DEMO_USB_MATE_ENV},
+                   method_policy_overrides={"sata": {"use_cameras": False}}, collect_workers=2,
+                   step_s_prior=0.27, demo_s_prior=3.6,  # session 27, idle machine: 0.135 s a step at batch 32
+                   scaled_down=f"usb_mate with the bases and the port at their nominal poses (only the plug's pose in "
+                   f"the hand varies), sata only, without cameras, 60 demonstrations of the observed expert, "
+                   f"{DEMO_STEPS} training steps at batch 32, one seed, 20 evaluation episodes with temporal "
+                   "ensembling (0.01), the cpu-size policy"),
+    # The pipeline end to end in a few minutes, not a measurement (the demo until session 27: usb_insert, sata
+    # and vision_only, 16 demonstrations, 200 steps; both fail every episode). The executors' tests use it.
+    "smoke": Preset("smoke", "cpu", demos=16, epochs=0, batch_size=32, lr=1e-3, seeds=(0,), eval_episodes=5,
+                    steps=200, tasks=("usb_insert",), methods=("sata", "vision_only"), n_videos=1, checkpoints=1,
+                    scaled_down="usb_insert only, sata and vision_only, 16 demonstrations, 200 training steps at "
+                    "batch 32 (about 6 epochs), one seed, 5 evaluation episodes, the cpu-size policy: the pipeline "
+                    "end to end, not a measurement"),
 }  # fmt: skip
 
 
@@ -339,13 +377,13 @@ class BenchmarkConfig:
 
     @property
     def resources(self) -> dict[str, dict[str, float]]:
-        """What each step of a run occupies: collection one CPU; training ``train_processes`` processes of
-        ``train_threads`` threads, with a GPU each on a CUDA device; evaluation ``eval_workers`` CPUs and, on a
-        CUDA device, a GPU. ``resource_overrides`` replaces any of them."""
+        """What each step of a run occupies: collection the preset's ``collect_workers`` CPUs; training
+        ``train_processes`` processes of ``train_threads`` threads, with a GPU each on a CUDA device; evaluation
+        ``eval_workers`` CPUs and, on a CUDA device, a GPU. ``resource_overrides`` replaces any of them."""
         gpu = str(self.device).startswith("cuda")
         n = self.train_processes
         res = {
-            "collect": {"num_cpus": 1, "num_gpus": 0},
+            "collect": {"num_cpus": self.preset.collect_workers, "num_gpus": 0},
             "train": {"num_cpus": n * (self.train_threads or 1), "num_gpus": n if gpu else 0},
             "evaluate": {"num_cpus": self.eval_workers, "num_gpus": 1 if gpu else 0},
         }
@@ -387,7 +425,7 @@ class RunEnvs:
 
 
 def run_envs(cfg: BenchmarkConfig, spec: RunSpec) -> RunEnvs:
-    env = dict(cfg.env_overrides or {})
+    env = {**cfg.preset.env_overrides.get(spec.task, {}), **(cfg.env_overrides or {})}
     if spec.experiment == "transfer":
         source, target = transfer_regions(spec.task, cfg.transfer_shift_m)
         base = {**env, **(cfg.eval_env_overrides or {})}

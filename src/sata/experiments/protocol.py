@@ -18,6 +18,7 @@ its users import from it.
 from __future__ import annotations
 
 import contextlib
+import json
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -95,6 +96,8 @@ def execute(cfg: BenchmarkConfig, executor: Executor, print_fn: Callable[[str], 
         est = Estimator()
         if p.size != "cpu":
             est.step_s = float("nan")  # no prior for other sizes; measured after the first run
+        est.step_s = p.step_s_prior or est.step_s
+        est.demo_s = p.demo_s_prior or est.demo_s
         batch = f"batch {cfg.batch_size}"
         if cfg.train_processes > 1:
             batch += f" ({cfg.train_processes} processes of {cfg.batch_size // cfg.train_processes})"
@@ -166,13 +169,18 @@ DEMO_BUDGET_S = 15 * 60
 
 
 def run_demo(out: str | Path, print_fn: Callable[[str], None] = print, **overrides) -> dict:
-    """The ``demo`` preset end to end on usb_insert (collect, train sata and vision_only, evaluate, video),
-    then the results table; fits 15 minutes on two CPU cores (docs/experiments.md has the measured times)."""
+    """The ``demo`` preset end to end (collect, train sata, evaluate, video), then the results table; fits 15
+    minutes on two CPU cores (docs/experiments.md has the measured times). ``overrides``: BenchmarkConfig
+    fields (``demos``, ``steps``, ``eval_episodes``, ...)."""
     from sata.experiments import tables
 
     t0 = time.perf_counter()
-    print_fn(f"[demo] SaTA in {DEMO_BUDGET_S // 60} minutes: collect expert demonstrations of usb_insert, train "
-             "`sata` and `vision_only` through lerobot-train, evaluate both in simulation, write a video.")  # fmt: skip
+    p = PRESETS["demo"]
+    print_fn(f"[demo] SaTA in {DEMO_BUDGET_S // 60} minutes: collect {overrides.get('demos', p.demos)} "
+             f"demonstrations of {', '.join(p.tasks)}, train {', '.join(p.methods)} through lerobot-train, "
+             f"evaluate in simulation, write a video.")  # fmt: skip
+    print_fn(f"[demo] recipe: {p.scaled_down}")
+    overrides = {"eval_workers": 2, **overrides}
     summary = run_benchmark(out, "demo", print_fn=print_fn, budget_s=DEMO_BUDGET_S, **overrides)
     runs = tables.load_runs(out)
     md, _, _ = tables.table1(runs)
@@ -180,8 +188,15 @@ def run_demo(out: str | Path, print_fn: Callable[[str], None] = print, **overrid
     videos = sorted(str(p) for p in Path(out).glob("runs/*/*/seed*/videos/*.mp4"))
     for v in videos:
         print_fn(f"[demo] video: {v}")
-    print_fn(f"[demo] done in {_hms(time.perf_counter() - t0)}; tables and plots in {Path(out) / 'tables'}. "
-             "With this little data and training the numbers show the pipeline working, not the paper's "
-             "result.")  # fmt: skip
+    for run in summary["runs"]:
+        path = Path(run.get("dir", "")) / "eval.json"
+        if run.get("dir") and path.is_file():
+            ev = json.loads(path.read_text())
+            lo, hi = ev["success_rate_ci"]
+            wins, n = sum(r["is_success"] for r in ev["episode_records"]), len(ev["episode_records"])
+            print_fn(f"[demo] {run['key']}: {wins} of {n} evaluation episodes succeeded, SR "
+                     f"{100 * ev['success_rate']:.0f} % (95 % interval {100 * lo:.0f}-{100 * hi:.0f} %)")  # fmt: skip
+    print_fn(f"[demo] done in {_hms(time.perf_counter() - t0)}; tables and plots in {Path(out) / 'tables'}. One "
+             "training seed: the interval covers the evaluation episodes' spread, not the seeds'.")  # fmt: skip
     summary["videos"] = videos
     return summary

@@ -48,18 +48,16 @@ from sata.utils.io import atomic_write_json
 
 
 def ensure_dataset(task: str, demos: int, root: Path, env_overrides: dict | None = None,
-                   progress: bool = True, expert: str = "privileged") -> dict:  # fmt: skip
-    """Collects (or resumes, or reuses) ``demos`` demonstrations; returns the episodes and frames to train on
-    (the first ``demos`` episodes when the folder holds more)."""
+                   progress: bool = True, expert: str = "privileged", workers: int = 1) -> dict:  # fmt: skip
+    """Collects (or resumes, or reuses) ``demos`` demonstrations, with ``workers`` processes; returns the
+    episodes and frames to train on (the first ``demos`` episodes when the folder holds more)."""
     from sata.data.collect import collect, load_collection_metadata
 
     root = Path(root)
-    if (root / "meta/sata.json").exists():
-        have = load_collection_metadata(root)["episodes"]
-        if len(have) < demos:
-            collect(task, demos, root, env_overrides=env_overrides, progress=progress, commit_every=5, expert=expert)
-    else:
-        collect(task, demos, root, env_overrides=env_overrides, progress=progress, commit_every=5, expert=expert)
+    have = load_collection_metadata(root)["episodes"] if (root / "meta/sata.json").exists() else []
+    if len(have) < demos:
+        collect(task, demos, root, env_overrides=env_overrides, progress=progress, commit_every=5, expert=expert,
+                workers=workers)  # fmt: skip
     meta = load_collection_metadata(root)
     episodes = meta["episodes"][:demos]
     return {
@@ -299,21 +297,25 @@ _SESSION = re.compile(r"^\[sata benchmark\] session start_step=(\d+) log_freq=(\
 
 
 def parse_loss(log_text: str) -> dict:
-    """The loss curve of a ``train.log``: LeRobot's tracker lines (every ``log_freq`` steps, averaged over
-    them), their steps counted from the session markers this module writes (LeRobot prints steps as 1K)."""
+    """The loss curve of a ``train.log``: LeRobot's tracker lines (at every step divisible by ``log_freq``,
+    averaged over the steps since the last), their steps counted from the session markers this module writes
+    (LeRobot prints steps as 1K). A session resumed at ``start`` logs first at the next multiple of ``log_freq``
+    after it (lerobot-train: ``step % log_freq == 0``), which is not ``start + log_freq`` unless ``start`` is a
+    multiple too."""
     points: dict[int, dict] = {}
-    start, freq, i = 0, 1, 0
+    first, freq, i = 1, 1, 0
     for line in log_text.splitlines():
         if m := _SESSION.match(line):
             start, freq, i = int(m[1]), int(m[2]), 0
+            first = (start // freq + 1) * freq  # the first step > start with step % freq == 0
             continue
         m = _TRACKER.search(line)
         if not m:
             continue
-        i += 1
         metrics = {k: float(v) for k, v in _METRIC.findall(m[3])}
         if "loss" in metrics:
-            points[start + i * freq] = {"epoch": float(m[2]), **metrics}
+            points[first + i * freq] = {"epoch": float(m[2]), **metrics}
+        i += 1
     steps = sorted(points)
     keys = sorted({k for p in points.values() for k in p})
     return {"steps": steps, **{k: [points[s].get(k) for s in steps] for k in keys}}
@@ -428,7 +430,8 @@ def collect_dataset(cfg: BenchmarkConfig, job: DatasetJob, say: Say = print) -> 
     say(f"demonstrations: {cfg.demos} of {job.task} into {root}" + (f" (env {job.region})" if job.region else ""))
     t0 = time.perf_counter()
     before = len(load_collection_metadata(root)["episodes"]) if (root / "meta/sata.json").exists() else 0
-    data = ensure_dataset(job.task, cfg.demos, root, job.collect_overrides, expert=job.expert)
+    data = ensure_dataset(job.task, cfg.demos, root, job.collect_overrides, expert=job.expert,
+                          workers=cfg.preset.collect_workers)  # fmt: skip
     wall = time.perf_counter() - t0
     say(f"demonstrations ready: {len(data['episodes'])} episodes, {data['frames']} frames ({_hms(wall)})")
     return {**data, "wall_s": wall, "new_demos": max(0, cfg.demos - before)}
@@ -446,6 +449,12 @@ class RunJob:
     done: bool  # finished earlier with the same configuration: nothing to do
 
 
+def policy_overrides(cfg: BenchmarkConfig, method: str) -> dict | None:
+    """The extra ``--policy.KEY=VALUE`` of a method's runs: the preset's for that method, then the benchmark's."""
+    merged = {**cfg.preset.method_policy_overrides.get(method, {}), **(cfg.policy_overrides or {})}
+    return merged or None
+
+
 def prepare_run(cfg: BenchmarkConfig, spec: RunSpec, index: int, data: dict) -> RunJob:
     """Resolves the run's configuration against its dataset and prepares its folder (``prepare_folder``);
     writes ``config.json`` unless the run is finished."""
@@ -455,7 +464,7 @@ def prepare_run(cfg: BenchmarkConfig, spec: RunSpec, index: int, data: dict) -> 
                             batch_size=cfg.batch_size, lr=cfg.lr, device=cfg.device,
                             eval_episodes=cfg.eval_episodes, collect_env_overrides=envs.source,
                             eval_env_overrides=envs.target, eval_source_env_overrides=envs.source_eval,
-                            policy_overrides=cfg.policy_overrides, n_videos=cfg.n_videos)  # fmt: skip
+                            policy_overrides=policy_overrides(cfg, spec.method), n_videos=cfg.n_videos)  # fmt: skip
     config["dataset_all_episodes"] = data["all_episodes"]
     config["train_threads"] = cfg.train_threads
     config["train_processes"] = cfg.train_processes
