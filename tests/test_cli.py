@@ -180,6 +180,13 @@ def test_experts_past_the_collection_seeds_is_one_line(capsys):
     assert err.startswith("error: collection seeds 1000000..1000001 would leave the collection range"), err
 
 
+def test_demo_with_a_count_under_one_is_one_line_and_writes_nothing(tmp_path, capsys):
+    for flag in ("--demos", "--steps", "--eval-episodes"):
+        assert main(["demo", "--out", str(tmp_path / "demo"), flag, "0"]) == 2
+        assert capsys.readouterr().err == f"error: {flag} 0: expected at least 1\n"
+    assert not (tmp_path / "demo").exists()
+
+
 def test_an_expert_a_task_lacks_is_named_with_the_ones_it_has(tmp_path, capsys):
     assert main(["collect", "--task", "usb_insert", "--episodes", "1", "--out", str(tmp_path / "d"),
                  "--expert", "observed", "--no-progress"]) == 2  # fmt: skip

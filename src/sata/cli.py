@@ -895,6 +895,10 @@ def _run_demo(args: argparse.Namespace) -> int:
 
     overrides = {k: v for k, v in (("demos", args.demos), ("steps", args.steps),
                                    ("eval_episodes", args.eval_episodes)) if v is not None}  # fmt: skip
+    for name, value in overrides.items():
+        if value < 1:
+            print(f"error: --{name.replace('_', '-')} {value}: expected at least 1", file=sys.stderr)
+            return 2
     try:
         protocol.run_demo(args.out, **overrides)
     except protocol.RunConfigMismatchError as e:
