@@ -188,14 +188,15 @@ def run_demo(out: str | Path, print_fn: Callable[[str], None] = print, **overrid
     videos = sorted(str(p) for p in Path(out).glob("runs/*/*/seed*/videos/*.mp4"))
     for v in videos:
         print_fn(f"[demo] video: {v}")
-    for run in summary["runs"]:
-        path = Path(run.get("dir", "")) / "eval.json"
-        if run.get("dir") and path.is_file():
-            ev = json.loads(path.read_text())
-            lo, hi = ev["success_rate_ci"]
-            wins, n = sum(r["is_success"] for r in ev["episode_records"]), len(ev["episode_records"])
-            print_fn(f"[demo] {run['key']}: {wins} of {n} evaluation episodes succeeded, SR "
-                     f"{100 * ev['success_rate']:.0f} % (95 % interval {100 * lo:.0f}-{100 * hi:.0f} %)")  # fmt: skip
+    for run in summary["runs"]:  # a failed run has no eval.json
+        path = Path(run["dir"]) / "eval.json" if "dir" in run else None
+        if path is None or not path.is_file():
+            continue
+        ev = json.loads(path.read_text())
+        lo, hi = ev["success_rate_ci"]
+        wins, n = sum(r["is_success"] for r in ev["episode_records"]), len(ev["episode_records"])
+        print_fn(f"[demo] {run['key']}: {wins} of {n} evaluation episodes succeeded, SR "
+                 f"{100 * ev['success_rate']:.0f} % (95 % interval {100 * lo:.0f}-{100 * hi:.0f} %)")  # fmt: skip
     print_fn(f"[demo] done in {_hms(time.perf_counter() - t0)}; tables and plots in {Path(out) / 'tables'}. One "
              "training seed: the interval covers the evaluation episodes' spread, not the seeds'.")  # fmt: skip
     summary["videos"] = videos
