@@ -351,3 +351,48 @@ def test_steps_table_pools_disjoint_seeds_and_separates_blanked_pads(tmp_path):
     assert by[("success_rate@step200", "sata")]["mean"] == "0.625"
     assert sources["steps/usb_mate/success_rate@step100/sata"] == [
         "runs/usb_mate/sata/seed0/evals/a.json", "runs/usb_mate/sata/seed0/evals/b.json"]  # fmt: skip
+
+
+def test_sign_test_p_against_scipy():
+    from scipy.stats import binomtest
+
+    assert tables.sign_test_p(0, 0) == 1.0
+    assert tables.sign_test_p(4, 1) == pytest.approx(0.375)  # 2 * (1 + 5) / 32, by hand
+    for a, b in ((7, 5), (11, 2), (0, 9), (17, 3), (30, 30)):
+        assert tables.sign_test_p(a, b) == pytest.approx(binomtest(a, a + b, 0.5).pvalue, rel=1e-9)
+
+
+def test_paired_table_counts_discordant_episodes_per_training_seed(tmp_path):
+    """Two methods on two training seeds, outcomes by hand: seed 0 A wins 2 episodes B loses and none the other
+    way, seed 1 2 against 1; pooled 4 / 1, sign test p = 0.375; per-seed SR differences +50 and +25 points, mean
+    +37.5 with the t interval by hand. A third method's run without episode records pairs with nothing."""
+    from sata.experiments.pack import pack
+
+    out = tmp_path / "bench"
+    log = tmp_path / "run.log"
+    log.write_text(_tracker("100", 0.9))
+    outcomes = {"sata": {0: [True, True, True, False], 1: [True, False, True, True]},
+                "vision_only": {0: [False, True, False, False], 1: [True, True, False, False]}}  # fmt: skip
+    for method, per_seed in outcomes.items():
+        for seed, final in per_seed.items():
+            d = tmp_path / method
+            d.mkdir(exist_ok=True)
+            run, _, _ = _lerobot_run(d, seed, 200, 0.5, method)
+            pack(run, [log], [0], _eval_json(d / f"final{seed}.json", run, 200, final), [], method, seed, out,
+                 "cpu", "", "")  # fmt: skip
+    d = tmp_path / "flat"
+    d.mkdir()
+    run, ev, _ = _lerobot_run(d, 0, 200, 0.5, "tactile_flat")  # an eval.json without episode records
+    pack(run, [log], [0], ev, [], "tactile_flat", 0, out, "cpu", "", "")
+    md, rows, sources = tables.paired_table(tables.load_runs(out))
+    body = _md_rows(md)
+    half = 0.125 * T_975_1  # differences 0.5 and 0.25: sd 0.176777, se 0.125
+    assert body[1:] == [["SaTA (Ours)", "Vision Only", "0: 2/0 of 4, 1: 2/1 of 4", "4", "1", "0.38",
+                         f"+37.5 [{100 * (0.375 - half):+.1f}, {100 * (0.375 + half):+.1f}]"]]  # fmt: skip
+    by = {(r["metric"], r["method"]): r for r in rows}
+    assert by[("sign test p", "sata vs vision_only")]["mean"] == "0.375"
+    assert by[("success_rate difference", "sata vs vision_only")]["n_seeds"] == 2
+    assert sources["pairs/usb_mate/sata vs vision_only"] == [
+        "runs/usb_mate/sata/seed0/eval.json", "runs/usb_mate/vision_only/seed0/eval.json",
+        "runs/usb_mate/sata/seed1/eval.json", "runs/usb_mate/vision_only/seed1/eval.json"]  # fmt: skip
+    assert (out / "tables").exists() is False and "pairs.md" in tables.build(out, plots=False)

@@ -5,7 +5,9 @@ Reads ``<out>/runs/<task>/<method>/seed<k>/{config,eval,loss}.json`` (and ``<out
 Tactile-Global and SaTA, plus the average, laid out like the paper's Table I), ``table2.md`` / ``.csv`` (the
 ablation), ``transfer.md`` / ``.csv``, ``failures.md`` / ``.csv`` (how the episodes ended and the graded
 progress, per task and method), ``steps.md`` / ``.csv`` (success against training steps, where a run keeps
-evaluations of other checkpoints under ``evals/``), ``sources.json`` (every cell -> the JSON files it was
+evaluations of other checkpoints under ``evals/``), ``pairs.md`` / ``.csv`` (every two methods of a task compared
+episode by episode on the evaluation seeds they share: discordant episodes, a sign test, the paired difference
+over training seeds), ``sources.json`` (every cell -> the JSON files it was
 computed from), ``success_rate.png`` and ``loss.png``.
 
 Aggregation over seeds (each seed one run of ``eval_episodes`` episodes): a cell is the mean over seeds of
@@ -441,6 +443,82 @@ def steps_table(runs: list[dict]) -> tuple[str, list[dict], dict]:
     return md, csv_rows, sources
 
 
+def sign_test_p(a: int, b: int) -> float:
+    """Two-sided exact sign test (McNemar's exact test) of ``a`` discordant pairs one way against ``b`` the
+    other: ``min(1, 2 * P[X <= min(a, b)])`` for X ~ Binomial(a + b, 1/2); 1.0 with no discordant pair."""
+    n, k = a + b, min(a, b)
+    return 1.0 if n == 0 else min(1.0, 2 * sum(math.comb(n, i) for i in range(k + 1)) / 2**n)
+
+
+def paired_table(runs: list[dict]) -> tuple[str, list[dict], dict]:
+    """(markdown, csv rows, sources) of the methods compared episode by episode: for every two methods of a
+    task, on each training seed both have, the final evaluations' common evaluation seeds (same inference and
+    seed range, from the episode records), how many episodes only A won and only B won; pooled over the
+    training seeds, the two-sided sign test on those discordant episodes; and the per-seed difference in SR,
+    averaged over the seeds with its t interval (the paired comparison over training seeds)."""
+    groups = _group(runs)
+    md, csv_rows, sources = "## Paired comparisons (episode by episode, same evaluation seeds)\n\n", [], {}
+    any_rows = False
+    # A is SaTA against every other method, then each baseline against those with less (Table I's order
+    # reversed), then the ablations: differences read "A - B".
+    order = ("sata", *reversed([m for m in TABLE1_METHODS if m != "sata"]), *TABLE2_METHODS[1:])
+    for task in _ordered_tasks(t for t, _ in groups):
+        methods = [m for m in order if (task, m) in groups] + sorted({m for t, m in groups if t == task} - set(order))
+        rows = []
+        for i, a in enumerate(methods):
+            for b in methods[i + 1:]:
+                ra = {r["seed"]: r for r in groups[(task, a)]}
+                rb = {r["seed"]: r for r in groups[(task, b)]}
+                per_seed, diffs, srcs = [], [], []
+                for seed in sorted(set(ra) & set(rb)):
+                    ea, eb = ra[seed]["evals"]["eval"], rb[seed]["evals"]["eval"]
+                    if ea.get("inference") != eb.get("inference") or ea.get("seed_range") != eb.get("seed_range"):
+                        continue
+                    oa, ob = _outcomes(ea), _outcomes(eb)
+                    common = sorted(set(oa) & set(ob))
+                    if not common:
+                        continue
+                    only_a = sum(oa[k] and not ob[k] for k in common)
+                    only_b = sum(ob[k] and not oa[k] for k in common)
+                    per_seed.append((seed, only_a, only_b, len(common)))
+                    diffs.append((sum(oa[k] for k in common) - sum(ob[k] for k in common)) / len(common))
+                    srcs += [f"{ra[seed]['dir']}/eval.json", f"{rb[seed]['dir']}/eval.json"]
+                if not per_seed:
+                    continue
+                n_a, n_b = sum(x[1] for x in per_seed), sum(x[2] for x in per_seed)
+                p = sign_test_p(n_a, n_b)
+                mean, lo, hi = mean_interval(diffs)
+                diff = f"{100 * mean:+.1f}"
+                if not (math.isnan(lo) or math.isnan(hi)):
+                    diff += f" [{100 * lo:+.1f}, {100 * hi:+.1f}]"
+                rows.append([METHOD_NAMES.get(a, a), METHOD_NAMES.get(b, b),
+                             ", ".join(f"{s}: {x}/{y} of {n}" for s, x, y, n in per_seed),
+                             str(n_a), str(n_b), f"{p:.2g}", diff])  # fmt: skip
+                cell = {"mean": mean, "ci": [lo, hi], "ci_kind": "t over seeds" if len(diffs) >= 2 else None,
+                        "n_seeds": len(diffs), "seeds": [x[0] for x in per_seed],
+                        "episodes": sum(x[3] for x in per_seed), "sources": srcs}  # fmt: skip
+                key = f"{a} vs {b}"
+                csv_rows.append(_csv_row("pairs", task, "success_rate difference", key, cell, diff))
+                csv_rows.append(_csv_row("pairs", task, "sign test p", key,
+                                         {**cell, "mean": p, "ci": [math.nan, math.nan], "ci_kind": None},
+                                         f"{n_a}/{n_b}"))  # fmt: skip
+                sources[f"pairs/{task}/{key}"] = srcs
+        if rows:
+            any_rows = True
+            md += f"### {TASK_NAMES.get(task, task)}\n\n" + _markdown(
+                ["A", "B", "per training seed: only A / only B of common episodes", "only A", "only B",
+                 "sign test p", "SR A - B (points) [t over seeds]"],
+                rows, ["---", "---", "---", "---:", "---:", "---:", "---:"]) + "\n"  # fmt: skip
+    if not any_rows:
+        return md + "No two methods share evaluation episodes.\n", csv_rows, sources
+    md += ("An episode is one evaluation seed rolled out by both methods' runs of one training seed. `only A`: "
+           "episodes A won and B lost, pooled over the training seeds; the sign test (McNemar's exact) asks "
+           "whether the discordant episodes split unevenly. It treats episodes as independent, so it does not "
+           "see how much training seeds differ; the last column does: the mean over training seeds of the "
+           "per-seed difference in success rate, with Student's t interval over those seeds (two or more).\n")
+    return md, csv_rows, sources
+
+
 # ------------------------------------------------------------------------------------------------
 # plots
 
@@ -537,6 +615,7 @@ def build(out: str | Path, plots: bool = True) -> dict:
         ("transfer", transfer_table(transfer), transfer),
         ("failures", failure_table(main), main),
         ("steps", steps_table(main), [r for r in main if r.get("other_evals")]),
+        ("pairs", paired_table(main), [r for r in main if r["evals"]["eval"].get("episode_records")]),
     ):
         if not have and name != "table1":
             continue
