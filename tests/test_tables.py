@@ -17,7 +17,7 @@ from pathlib import Path
 
 import pytest
 
-from sata.eval.stats import mean_interval, summarize, wilson_interval
+from sata.eval.stats import mean_interval, sign_test_p, summarize, wilson_interval
 from sata.experiments import tables
 
 FIXTURES = Path(__file__).parent / "fixtures" / "bench"
@@ -356,10 +356,10 @@ def test_steps_table_pools_disjoint_seeds_and_separates_blanked_pads(tmp_path):
 def test_sign_test_p_against_scipy():
     from scipy.stats import binomtest
 
-    assert tables.sign_test_p(0, 0) == 1.0
-    assert tables.sign_test_p(4, 1) == pytest.approx(0.375)  # 2 * (1 + 5) / 32, by hand
+    assert sign_test_p(0, 0) == 1.0
+    assert sign_test_p(4, 1) == pytest.approx(0.375)  # 2 * (1 + 5) / 32, by hand
     for a, b in ((7, 5), (11, 2), (0, 9), (17, 3), (30, 30)):
-        assert tables.sign_test_p(a, b) == pytest.approx(binomtest(a, a + b, 0.5).pvalue, rel=1e-9)
+        assert sign_test_p(a, b) == pytest.approx(binomtest(a, a + b, 0.5).pvalue, rel=1e-9)
 
 
 def test_paired_table_counts_discordant_episodes_per_training_seed(tmp_path):

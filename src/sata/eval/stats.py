@@ -1,5 +1,5 @@
 """Confidence intervals for the episode metrics: Wilson's score interval for rates (SR, FC), a t interval
-for mean completion time and graded progress; end-event counts."""
+for mean completion time and graded progress; end-event counts; the exact sign test of paired outcomes."""
 
 from __future__ import annotations
 
@@ -71,3 +71,10 @@ def summarize(episodes: list[dict], confidence: float = 0.95) -> dict:
         **extra,
         "confidence": confidence,
     }
+
+
+def sign_test_p(a: int, b: int) -> float:
+    """Two-sided exact sign test (McNemar's exact test) of ``a`` discordant pairs one way against ``b`` the
+    other: ``min(1, 2 * P[X <= min(a, b)])`` for X ~ Binomial(a + b, 1/2); 1.0 with no discordant pair."""
+    n, k = a + b, min(a, b)
+    return 1.0 if n == 0 else min(1.0, 2 * sum(math.comb(n, i) for i in range(k + 1)) / 2**n)

@@ -26,7 +26,7 @@ import json
 import math
 from pathlib import Path
 
-from sata.eval.stats import end_event_counts, mean_interval
+from sata.eval.stats import end_event_counts, mean_interval, sign_test_p
 from sata.utils.io import atomic_write_text
 
 METHOD_NAMES = {
@@ -441,13 +441,6 @@ def steps_table(runs: list[dict]) -> tuple[str, list[dict], dict]:
     md += ("Cells: successes / evaluation episodes of each training seed's checkpoint at that step; `mean`: "
            "the per-seed success rates (%) averaged over the seeds evaluated there (their number in brackets).\n")
     return md, csv_rows, sources
-
-
-def sign_test_p(a: int, b: int) -> float:
-    """Two-sided exact sign test (McNemar's exact test) of ``a`` discordant pairs one way against ``b`` the
-    other: ``min(1, 2 * P[X <= min(a, b)])`` for X ~ Binomial(a + b, 1/2); 1.0 with no discordant pair."""
-    n, k = a + b, min(a, b)
-    return 1.0 if n == 0 else min(1.0, 2 * sum(math.comb(n, i) for i in range(k + 1)) / 2**n)
 
 
 def paired_table(runs: list[dict]) -> tuple[str, list[dict], dict]:
