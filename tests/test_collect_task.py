@@ -50,3 +50,31 @@ def test_collect_reload_round_trip(tmp_path):
     # The grasp is felt: the thumb's recorded tactile depth is non-zero in the first frame.
     assert frames[0]["observation.images.tactile_thumb"][0].max() > 0
     env.close()
+
+
+def test_resume_reads_a_config_field_added_after_the_recording_as_its_default(tmp_path):
+    """A card_slide collection recorded before ``press_point_m`` existed (its recorded task config lacks the
+    field) resumes when asked for the default, which is what it ran with, and is still refused for another point,
+    naming the field with both values. The episode it adds is the one a fresh collection records for that seed."""
+    import json
+
+    import pytest
+
+    from sata.data.collect import SATA_META, CollectionMismatchError
+
+    root, fresh = tmp_path / "old", tmp_path / "fresh"
+    over = {"cameras": ()}
+    collect("card_slide", 1, root, repo_id="local/card", progress=False, env_overrides=over)
+    meta_path = root / SATA_META
+    meta = json.loads(meta_path.read_text())
+    del meta["env"]["task_config"]["press_point_m"]  # what a version before the field wrote
+    meta_path.write_text(json.dumps(meta))
+    with pytest.raises(CollectionMismatchError, match=r"task_config\.press_point_m \(recorded \[0\.074, -0\.0315\], "
+                                                      r"requested \[0\.06, -0\.0315\]\)"):  # fmt: skip
+        collect("card_slide", 2, root, repo_id="local/card", progress=False,
+                env_overrides={**over, "press_point_m": (0.06, -0.0315)})  # fmt: skip
+    collect("card_slide", 2, root, repo_id="local/card", progress=False, env_overrides=over)
+    collect("card_slide", 2, fresh, repo_id="local/card", progress=False, env_overrides=over)
+    old_eps, new_eps = (load_collection_metadata(r)["episodes"] for r in (root, fresh))
+    assert [e["seed"] for e in old_eps] == [e["seed"] for e in new_eps] == [0, 1]
+    assert [e["frames"] for e in old_eps] == [e["frames"] for e in new_eps]

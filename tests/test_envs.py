@@ -223,6 +223,17 @@ def test_expert_succeeds(task):
     env.close()
 
 
+def _privileged_expert_episode(env, obs) -> dict:
+    """Runs the task's privileged expert from ``obs`` (just after a reset) to the episode's end; its last info."""
+    expert = env.make_expert()
+    expert.reset()
+    done = False
+    while not done:
+        obs, _, term, trunc, info = env.step(expert.act(obs))
+        done = term or trunc
+    return info
+
+
 def test_card_press_offset_moves_where_the_expert_lands_and_nothing_else():
     """``press_offset_m``: each episode's press point is drawn within the half-widths around PRESS_IN_CARD_M, the
     privileged expert lands and lifts off there (MuJoCo's pad position in the card frame), and the default draws
@@ -242,12 +253,7 @@ def test_card_press_offset_moves_where_the_expert_lands_and_nothing_else():
         # The same deck and target: the press point is drawn after them.
         assert varied.deck_params["xy"] == plain.deck_params["xy"]
         assert varied.fan_target_rad == plain.fan_target_rad
-        expert = varied.make_expert()
-        expert.reset()
-        done = False
-        while not done:
-            obs, _, term, trunc, info = varied.step(expert.act(obs))
-            done = term or trunc
+        info = _privileged_expert_episode(varied, obs)
         end = varied.end_state()
         assert info["is_success"], (seed, end)
         assert end["first_touch_in_card_mm"] == pytest.approx(1000 * press, abs=2.0)
@@ -255,6 +261,37 @@ def test_card_press_offset_moves_where_the_expert_lands_and_nothing_else():
     assert not np.allclose(points[0], points[1])
     plain.close()
     varied.close()
+
+
+def test_card_press_point_moves_where_the_expert_lands_and_is_checked():
+    """``press_point_m``: the nominal press point itself. Moved inward, the episode's press point is it (no offset
+    drawn), the privileged expert lands and lifts off there (MuJoCo's pad position in the card frame, the
+    reference), the deck and target are the default config's, and the robot starts above it on the nominal deck;
+    a point off the card is refused by name."""
+    from sata.envs.card_slide import CARD_HALF_M, PRESS_IN_CARD_M
+
+    point = (0.060, -0.0315)
+    plain, moved = make("card_slide", cameras=()), make("card_slide", cameras=(), press_point_m=point)
+    assert plain.config.press_point_m == PRESS_IN_CARD_M
+    plain.reset(seed=0)
+    obs, _ = moved.reset(seed=0)
+    assert moved.press_in_card_m.tolist() == list(point)
+    assert moved.deck_params["xy"] == plain.deck_params["xy"] and moved.fan_target_rad == plain.fan_target_rad
+    # The start: the pad above the new point, so 14 mm nearer the pivot than the default's start (along the card).
+    start_moved, start_plain = moved.pad_in_card(), plain.pad_in_card()
+    assert start_plain[0] - start_moved[0] == pytest.approx(PRESS_IN_CARD_M[0] - point[0], abs=0.004)
+    info = _privileged_expert_episode(moved, obs)
+    end = moved.end_state()
+    assert info["is_success"], end
+    assert end["first_touch_in_card_mm"] == pytest.approx([1000 * v for v in point], abs=2.0)
+    assert end["pad_in_card_mm"] == pytest.approx([1000 * v for v in point], abs=2.0)
+    plain.close()
+    moved.close()
+    for bad in ((2 * CARD_HALF_M[0] + 0.001, -0.03), (0.06, 0.005)):
+        with pytest.raises(ValueError, match=r"press_point_m .*expected a point on the card"):
+            make("card_slide", cameras=(), press_point_m=bad)
+    with pytest.raises(ValueError, match=r"press_offset_m .*half-widths >= 0"):
+        make("card_slide", cameras=(), press_offset_m=(-0.001, 0.0))
 
 
 def test_hold_after_success_records_what_follows_without_changing_the_outcome():

@@ -317,6 +317,23 @@ def _identity(state: dict) -> dict:
     return {k: state[k] for k in ("task", "task_description", "fps", "expert", "seed_start", "features", "env")}
 
 
+def _config_defaults_filled(ident: dict) -> dict:
+    """``ident`` with its recorded task config read back through the task's config class, so that a field added
+    after the recording (e.g. card_slide's ``press_point_m``) reads as its default, which is what the recording
+    ran with. Applied to both sides of a resume's comparison; a config the class cannot read (a field this version
+    does not know) is left as it is, for the mismatch to name."""
+    env = ident.get("env")
+    if not (isinstance(env, dict) and isinstance(env.get("task_config"), dict)):
+        return ident
+    try:
+        from sata.envs import task_class
+
+        config = task_class(ident["task"]).config_class.from_json_dict(env["task_config"])
+    except (ImportError, AttributeError, ValueError, TypeError):  # (a stand-in sata.envs in tests has no classes)
+        return ident
+    return {**ident, "env": {**env, "task_config": config.to_json_dict()}}
+
+
 def _check_same(root: Path, have: dict, want: dict) -> None:
     diffs = []
     for key, value in want.items():
@@ -440,7 +457,7 @@ def open_collection(root: Path, want: dict, repo_id: str, features: dict, camera
             raise CollectionMismatchError(f"{root} was merged from {len(state['merged_from'])} collections "
                                           "(`sata merge`); it is not resumed: record into a new --out and merge "
                                           "again")  # fmt: skip
-        _check_same(root, _identity(state), want)
+        _check_same(root, _config_defaults_filled(_identity(state)), _config_defaults_filled(want))
         _recover(root, state)
         verify_collection(root, state)
     elif root.exists() and (not root.is_dir() or any(root.iterdir())):

@@ -91,11 +91,16 @@ class CardSlideConfig(TaskConfig):
     fan_deg: float = 30.0
     fan_offset_deg: float = 8.0
     fan_tol_deg: float = 2.5
-    # Where the experts press on the card: PRESS_IN_CARD_M plus a uniform offset per episode of up to these
+    # Where the experts press on the card: press_point_m plus a uniform offset per episode of up to these
     # half-widths (m; x along the card from the pivot, y across it). 0: always the nominal point. A policy's
     # landings scatter 5-10 mm (docs/results.md), and with one press point in every demonstration the thumb's
     # place on the card stands in for the card's angle (session 14); varied, the card must be read.
     press_offset_m: tuple[float, float] = (0.0, 0.0)
+    # The nominal press point itself (m, in the card frame: x along the card from the pivot, y across it, on the
+    # card: 0 < x < 88 mm, -63 mm < y < 0); the robot starts with its pad 60 mm above it on the nominal deck. The
+    # default, 14 mm from the card's far end, is where every dataset before session 29 pressed; a policy whose
+    # landings spread 15-20 mm presses off the card from there (docs/results.md, session 29).
+    press_point_m: tuple[float, float] = PRESS_IN_CARD_M
     overshoot_deg: float = 10.0  # fanned this far past the target: the card is off the deck (scattered)
     bend_force_n: float = 2.0  # thumb-card normal force above this bends the card
     card_friction_nm: float = 0.015  # Coulomb friction of the card's hinge (N m)
@@ -111,6 +116,15 @@ class CardSlideConfig(TaskConfig):
     head_camera_distance_m: float = 0.45
     head_camera_elevation_deg: float = 50.0
     head_camera_fovy_deg: float = 30.0
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        x, y = self.press_point_m
+        if not (0 < x < 2 * CARD_HALF_M[0] and -2 * CARD_HALF_M[1] < y < 0):
+            raise ValueError(f"CardSlideConfig.press_point_m = {self.press_point_m}: expected a point on the card "
+                             f"(m, 0 < x < {2 * CARD_HALF_M[0]:g} along it, {-2 * CARD_HALF_M[1]:g} < y < 0 across)")
+        if any(o < 0 for o in self.press_offset_m):
+            raise ValueError(f"CardSlideConfig.press_offset_m = {self.press_offset_m}: expected half-widths >= 0 (m)")
 
 
 class CardSlideEnv(SataEnv):
@@ -211,7 +225,7 @@ class CardSlideEnv(SataEnv):
         axis_angle = rng.uniform(0, 2 * np.pi)
         tilt = rng.uniform(0, 1) * c.deck_tilt_rad
         self.fan_target_rad = math.radians(c.fan_deg + rng.uniform(-1, 1) * c.fan_offset_deg)
-        self.press_in_card_m = np.asarray(PRESS_IN_CARD_M, dtype=float)
+        self.press_in_card_m = np.asarray(c.press_point_m, dtype=float)
         if any(c.press_offset_m):  # drawn only when asked: the episodes of the default config stay as they were
             self.press_in_card_m = self.press_in_card_m + rng.uniform(-1, 1, 2) * np.asarray(c.press_offset_m)
         self.deck_params = {"xy": xy.tolist(), "yaw": yaw, "height_offset": height, "tilt_axis": axis_angle,
@@ -234,7 +248,7 @@ class CardSlideEnv(SataEnv):
                                                                           -2 * CARD_HALF_M[2], 1.0])  # fmt: skip
         self.model.geom_pos[self._marker] = corner[:3] - np.array([0, 0, 0.001])
         # The robot starts with the pad 60 mm above the nominal deck's nominal press point, the hand in CARD_POSE.
-        T_pad = self.pad_on_card(self.nominal_deck(), 0.0, 0.06, PRESS_IN_CARD_M)
+        T_pad = self.pad_on_card(self.nominal_deck(), 0.0, 0.06, c.press_point_m)
         q_arm = self.arm_q_for_palm(T_pad @ np.linalg.inv(self.T_palm_pad_nominal))
         q = self.q_hand_closed.copy()
         q[: len(ARM_JOINTS)] = q_arm
