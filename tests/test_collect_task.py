@@ -55,7 +55,7 @@ def test_collect_reload_round_trip(tmp_path):
 def test_resume_reads_a_config_field_added_after_the_recording_as_its_default(tmp_path):
     """A card_slide collection recorded before ``press_point_m`` existed (its recorded task config lacks the
     field) resumes when asked for the default, which is what it ran with, and is still refused for another point,
-    naming the field with both values. The episode it adds is the one a fresh collection records for that seed."""
+    naming the field with both values. The episode it adds has the seed and length a fresh collection records."""
     import json
 
     import pytest

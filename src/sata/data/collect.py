@@ -329,7 +329,7 @@ def _config_defaults_filled(ident: dict) -> dict:
         from sata.envs import task_class
 
         config = task_class(ident["task"]).config_class.from_json_dict(env["task_config"])
-    except (ImportError, AttributeError, ValueError, TypeError):  # (a stand-in sata.envs in tests has no classes)
+    except (ImportError, ValueError, TypeError):  # (ImportError: the tests' stand-in sata.envs has no task_class)
         return ident
     return {**ident, "env": {**env, "task_config": config.to_json_dict()}}
 

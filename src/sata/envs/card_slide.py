@@ -98,8 +98,8 @@ class CardSlideConfig(TaskConfig):
     press_offset_m: tuple[float, float] = (0.0, 0.0)
     # The nominal press point itself (m, in the card frame: x along the card from the pivot, y across it, on the
     # card: 0 < x < 88 mm, -63 mm < y < 0); the robot starts with its pad 60 mm above it on the nominal deck. The
-    # default, 14 mm from the card's far end, is where every dataset before session 29 pressed; a policy whose
-    # landings spread 15-20 mm presses off the card from there (docs/results.md, session 29).
+    # default, 14 mm from the card's far end, is where every dataset before session 29 pressed; a policy landing
+    # anywhere from 57 to 105 mm along often touches down off the card from there (docs/results.md, session 29).
     press_point_m: tuple[float, float] = PRESS_IN_CARD_M
     overshoot_deg: float = 10.0  # fanned this far past the target: the card is off the deck (scattered)
     bend_force_n: float = 2.0  # thumb-card normal force above this bends the card
