@@ -393,6 +393,45 @@ def test_state_estimate_is_rung_zeros_token_read_from_the_cameras():
         SataPolicy(make_config("sata", state_estimate_dims=dims, input_features=inputs))
 
 
+def test_state_estimate_reads_exactly_the_inputs_it_is_given():
+    """``state_estimate_inputs``: the estimate moves when an input it reads changes and stays bit-identical when
+    one it does not read changes (cameras, joint state, one tactile image); the default is the cameras alone,
+    with the head's width of every earlier checkpoint; unknown names, and touch for a method without it, are
+    refused by name."""
+    dims = [10]
+    policy = make_policy("sata", state_estimate_dims=dims)
+    assert policy.config.state_estimate_inputs == ["cameras"]
+    camera_width = policy.model.state_estimate_head[0].in_features
+    J, S, D = len(ROBOT_JOINTS), len(TACTILE_KEYS), policy.config.dim_model
+
+    def estimate(p, obs):
+        p.predict_action_chunk(obs)
+        return p.model.state_estimate_pred.clone()  # (B, 1)
+
+    changes = {"cameras": lambda o: o.__setitem__(CAMERA, o[CAMERA] + 1.0),
+               "state": lambda o: o.__setitem__("observation.state", o["observation.state"] + 0.05),
+               "tactile": lambda o: o.__setitem__(TACTILE_KEYS[0], o[TACTILE_KEYS[0]] + 1.0)}  # fmt: skip
+    for inputs, width in ((["cameras"], camera_width), (["state"], J), (["tactile"], S * D),
+                          (["cameras", "state", "tactile"], camera_width + J + S * D)):  # fmt: skip
+        p = make_policy("sata", state_estimate_dims=dims, state_estimate_inputs=inputs).eval()
+        assert p.model.state_estimate_head[0].in_features == width, inputs
+        obs = observation(make_batch(p.config, B=2, seed=5, training=False))
+        base = estimate(p, obs)
+        for name, change in changes.items():
+            moved = dict(obs)
+            change(moved)
+            if name in inputs:
+                assert (estimate(p, moved) - base).abs().max() > 1e-6, (inputs, name)
+            else:
+                torch.testing.assert_close(estimate(p, moved), base, rtol=0, atol=0, msg=f"{inputs} {name}")
+    with pytest.raises(SataConfigError, match=r"state_estimate_inputs=\['joints'\]: expected distinct names from "
+                                              r"\['cameras', 'state', 'tactile'\]"):  # fmt: skip
+        make_config("sata", state_estimate_dims=dims, state_estimate_inputs=["joints"])
+    with pytest.raises(SataConfigError, match="method 'vision_only' has tactile_mode='none'"):
+        make_config("vision_only", state_estimate_dims=dims, state_estimate_inputs=["cameras", "tactile"])
+    make_config("sata", state_estimate_dims=dims, state_estimate_inputs=["state"], use_cameras=False)  # no camera
+
+
 def test_privileged_rung_without_environment_state_says_how_to_record_it():
     from policy_fixtures import features
 

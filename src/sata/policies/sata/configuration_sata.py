@@ -122,6 +122,7 @@ POSE_ENCODINGS = ("fourier", "raw")
 FUSIONS = ("film", "concat")
 ANCHOR_FRAMES = ("hand", "world")
 BACKBONES = ("cnn", "resnet18", "resnet34")
+STATE_ESTIMATE_INPUTS = ("cameras", "state", "tactile")  # what state_estimate_dims' MLP may read
 
 
 def choices() -> dict[str, tuple]:
@@ -194,6 +195,11 @@ class SataConfig(PreTrainedConfig):
     # action loss through the token; inference needs no privileged state. Not with use_environment_state.
     state_estimate_dims: list[int] | None = None
     state_estimate_weight: float = 1.0
+    # What the estimate's MLP reads, any of: "cameras" (the cameras' flattened feature maps, the design above),
+    # "state" (the normalised joint positions), "tactile" (the tactile tokens, flattened: touch and, with
+    # anchoring, where it was felt). The cameras alone confuse a card's angle with where the thumb sits on it
+    # (docs/results.md session 14); the hand's own state and touch say where the thumb is.
+    state_estimate_inputs: list[str] = field(default_factory=lambda: ["cameras"])
 
     # ---- the representation (None: from the method preset)
     tactile_mode: str | None = None  # "none" | "tokens"
@@ -383,8 +389,16 @@ class SataConfig(PreTrainedConfig):
             if self.use_environment_state:
                 raise ValueError("state_estimate_dims estimates the environment-state token that "
                                  "use_environment_state=true reads: choose one")  # fmt: skip
-            if not self.use_cameras:
+            inputs = list(self.state_estimate_inputs)
+            unknown = [i for i in inputs if i not in STATE_ESTIMATE_INPUTS]
+            if not inputs or unknown or len(set(inputs)) != len(inputs):
+                raise ValueError(f"state_estimate_inputs={inputs}: expected distinct names from "
+                                 f"{list(STATE_ESTIMATE_INPUTS)}")  # fmt: skip
+            if "cameras" in inputs and not self.use_cameras:
                 raise ValueError("state_estimate_dims reads the estimate from the cameras, but use_cameras is false")
+            if "tactile" in inputs and self.tactile_mode != "tokens":
+                raise ValueError(f"state_estimate_inputs reads the tactile tokens, but method {self.method!r} has "
+                                 f"tactile_mode={self.tactile_mode!r} (expected 'tokens')")  # fmt: skip
             if not self.state_estimate_weight >= 0:
                 raise ValueError(f"state_estimate_weight={self.state_estimate_weight}: expected >= 0")
         if self.n_obs_steps != 1:

@@ -299,7 +299,12 @@ class SataModel(nn.Module):
                 self.tactile.channels_last = True
 
         if self.state_estimate:
-            width = sum(math.prod(f.shape[1:]) for f in self._feature_shapes_probe(config))
+            inputs = list(config.state_estimate_inputs)
+            width = 0
+            if "cameras" in inputs:  # each camera's flattened feature map
+                width += sum(math.prod(f.shape[1:]) for f in self._feature_shapes_probe(config))
+            width += J if "state" in inputs else 0  # the normalised joint positions
+            width += S * D if "tactile" in inputs else 0  # the S tactile tokens, flattened
             self.state_estimate_head = nn.Sequential(nn.Linear(width, 256), nn.ReLU(),
                                                      nn.Linear(256, len(config.state_estimate_dims)))  # fmt: skip
 
@@ -459,7 +464,13 @@ class SataModel(nn.Module):
             env_state = batch[OBS_ENV_STATE].index_select(-1, self.env_state_dims)  # (B, len(dims)), normalised
             tokens.append(self.env_state_proj(env_state).unsqueeze(0))  # (1, B, D)
         elif self.state_estimate:
-            flat = [f.transpose(0, 1).flatten(1) if cfg.camera_keypoints else f.flatten(1) for f in camera_feats]
+            flat = []  # each (B, n_i)
+            if "cameras" in cfg.state_estimate_inputs:
+                flat += [f.transpose(0, 1).flatten(1) if cfg.camera_keypoints else f.flatten(1) for f in camera_feats]
+            if "state" in cfg.state_estimate_inputs:
+                flat.append(state_n)  # (B, J)
+            if "tactile" in cfg.state_estimate_inputs:
+                flat.append(tactile.flatten(1))  # (B, S, D) -> (B, S*D)
             estimate = self.state_estimate_head(torch.cat(flat, dim=1))  # (B, len(dims)), normalised units
             self.state_estimate_pred = estimate.float()
             tokens.append(self.env_state_proj(estimate).unsqueeze(0))  # (1, B, D)
