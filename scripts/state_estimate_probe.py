@@ -6,9 +6,11 @@ step its estimate (``policy.model.state_estimate_pred``, de-normalised with the 
 statistics) is logged against MuJoCo's fan angle. Per episode it writes the outcome, where the thumb first
 touched the card, and the estimate's error over the frames with the card at 20-40 deg (the finish):
 
-    python scripts/state_estimate_probe.py CHECKPOINT EPISODES OUT.json [SEED_START]
+    python scripts/state_estimate_probe.py CHECKPOINT EPISODES OUT.json [SEED_START] [KEY=VALUE ...]
 
-``SEED_START`` defaults to 1000000, the first evaluation seed (``sata eval``'s seeds, never a collection seed).
+``SEED_START`` defaults to 1000000, the first evaluation seed (``sata eval``'s seeds, never a collection seed);
+each ``KEY=VALUE`` is a field of the task's config as ``sata eval --env`` takes it (e.g.
+``press_point_m=[0.06,-0.0315]`` for a policy trained on that data), on top of ``fan_offset_deg=0``.
 One thread; about 10 s an episode. docs/results.md (session 14) reads its output.
 """
 
@@ -23,6 +25,7 @@ import torch
 from safetensors.torch import load_file
 
 import sata  # noqa: F401  (MUJOCO_GL before mujoco)
+from sata.cli import _env_override
 from sata.envs import make
 from sata.eval.rollout import inference_settings, load_policy, resolve_checkpoint, to_policy_batch
 from sata.utils.io import atomic_write_json
@@ -47,6 +50,7 @@ def main() -> None:
         raise SystemExit(__doc__)
     ckpt, n, out = resolve_checkpoint(sys.argv[1]), int(sys.argv[2]), Path(sys.argv[3])
     start = int(sys.argv[4]) if len(sys.argv) > 4 else 1_000_000
+    overrides = {"fan_offset_deg": 0, **dict(_env_override(a) for a in sys.argv[5:])}
     torch.set_num_threads(1)
     policy, pre, post = load_policy(ckpt, "cpu", inference_settings(1, 0.01))
     dims = getattr(policy.config, "state_estimate_dims", None)
@@ -54,7 +58,7 @@ def main() -> None:
         raise SystemExit(f"{ckpt}: state_estimate_dims={dims}; expected a policy that estimates entry {FAN_INDEX}")
     column = list(dims).index(FAN_INDEX)
     mean, std = angle_stats(ckpt)
-    env = make("card_slide", fan_offset_deg=0, privileged_state=True)
+    env = make("card_slide", privileged_state=True, **overrides)
     episodes = []
     for seed in range(start, start + n):
         obs, info = env.reset(seed=seed)
@@ -85,7 +89,7 @@ def main() -> None:
               f"{at_finish:.2f} deg", flush=True)  # fmt: skip
     env.close()
     near = [e["mae_near_deg"] for e in episodes if e["mae_near_deg"] is not None]
-    summary = {"checkpoint": str(ckpt), "episodes": episodes, "successes": sum(e["success"] for e in episodes),
+    summary = {"checkpoint": str(ckpt), "env_overrides": overrides, "episodes": episodes, "successes": sum(e["success"] for e in episodes),
                "mae_near_deg": float(np.mean(near)) if near else None, "episodes_near": len(near)}  # fmt: skip
     atomic_write_json(out, summary)
     print(f"{summary['successes']}/{n} successes; estimate error at the finish {summary['mae_near_deg']} deg "
