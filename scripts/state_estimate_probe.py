@@ -89,7 +89,8 @@ def main() -> None:
               f"{at_finish:.2f} deg", flush=True)  # fmt: skip
     env.close()
     near = [e["mae_near_deg"] for e in episodes if e["mae_near_deg"] is not None]
-    summary = {"checkpoint": str(ckpt), "env_overrides": overrides, "episodes": episodes, "successes": sum(e["success"] for e in episodes),
+    summary = {"checkpoint": str(ckpt), "env_overrides": overrides, "episodes": episodes,
+               "successes": sum(e["success"] for e in episodes),
                "mae_near_deg": float(np.mean(near)) if near else None, "episodes_near": len(near)}  # fmt: skip
     atomic_write_json(out, summary)
     print(f"{summary['successes']}/{n} successes; estimate error at the finish {summary['mae_near_deg']} deg "
