@@ -197,8 +197,9 @@ class SataConfig(PreTrainedConfig):
     state_estimate_weight: float = 1.0
     # What the estimate's MLP reads, any of: "cameras" (the cameras' flattened feature maps, the design above),
     # "state" (the normalised joint positions), "tactile" (the tactile tokens, flattened: touch and, with
-    # anchoring, where it was felt). The cameras alone confuse a card's angle with where the thumb sits on it
-    # (docs/results.md session 14); the hand's own state and touch say where the thumb is.
+    # anchoring, where it was felt). Added because the cameras alone confuse a card's angle with where the thumb
+    # sits on it (docs/results.md session 14); measured in session 30, all three lifted card_slide's seed 0 to 85 %
+    # (seed 1: 75 %) without a more accurate estimate, and blanking the pads changed nothing.
     state_estimate_inputs: list[str] = field(default_factory=lambda: ["cameras"])
 
     # ---- the representation (None: from the method preset)
