@@ -281,6 +281,51 @@ def test_blank_tactile_gives_the_policy_the_no_contact_reading(act_checkpoint, m
         evaluate(out, "usb_insert", 1, env_overrides=overrides, blank_tactile=["pinky_tactile"])
 
 
+def test_blank_cameras_gives_the_policy_its_normalisers_mean_colour(act_checkpoint, monkeypatch):
+    """The camera ablation (``sata eval --blank-cameras``): each blanked camera reaches the policy as one uniform
+    colour, the mean that the checkpoint's normaliser subtracts (read here straight from its safetensors file),
+    so that its normalised input is 0 to within half a code step; every other input as the environment gave it."""
+    import numpy as np
+    from safetensors.numpy import load_file
+
+    from sata.eval import rollout
+
+    _, out = act_checkpoint
+    seen: list[dict] = []
+    real = rollout.to_policy_batch
+
+    def spy(obs, task, image_keys=None):
+        seen.append({k: np.array(v) for k, v in obs.items()})
+        return real(obs, task, image_keys)
+
+    monkeypatch.setattr(rollout, "to_policy_batch", spy)
+    overrides = {"episode_s": 0.2}
+    evaluate(out, "usb_insert", 1, env_overrides=overrides)
+    truth, seen[:] = list(seen), []
+    head, wrist = "observation.images.head", "observation.images.wrist"
+    result = evaluate(out, "usb_insert", 1, env_overrides=overrides, blank_cameras=["head"])
+    assert result["blank_cameras"] == ["head"] and result["blank_tactile"] is None
+    ckpt = resolve_checkpoint(out)
+    (state_file,) = ckpt.glob("policy_preprocessor_step_*_normalizer_processor.safetensors")
+    stats = load_file(str(state_file))
+    mean, std = stats[f"{head}.mean"].reshape(3), stats[f"{head}.std"].reshape(3)
+    expected = np.clip(np.rint(mean * 255.0), 0, 255).astype(np.uint8)
+    for obs in seen:
+        assert obs[head].shape == truth[0][head].shape and (obs[head] == expected).all()
+    for key in truth[0]:  # the first step: everything but the head camera as the environment gave it
+        if key != head:
+            np.testing.assert_array_equal(seen[0][key], truth[0][key], err_msg=key)
+    _, pre, _ = rollout.load_policy(out)
+    normalised = pre(rollout.to_policy_batch(seen[0], "task"))[head]
+    assert normalised.abs().max().item() <= 0.5 / 255.0 / float(std.min()) + 1e-6
+    seen[:] = []
+    evaluate(out, "usb_insert", 1, env_overrides=overrides, blank_cameras=[], blank_tactile=[])  # everything
+    assert (seen[0][wrist] == np.clip(np.rint(stats[f"{wrist}.mean"].reshape(3) * 255), 0, 255)).all()
+    assert (seen[0]["observation.images.tactile_thumb"][..., 0] == 0).all()
+    with pytest.raises(ValueError, match=r"unknown camera\(s\) 'top'.*its cameras: head, wrist"):
+        evaluate(out, "usb_insert", 1, env_overrides=overrides, blank_cameras=["top"])
+
+
 def test_select_chooses_on_validation_seeds_and_reports_on_evaluation_seeds(act_checkpoint, tmp_path, monkeypatch):
     """``sata select`` on a real checkpoint: its validation rollouts run on validation seeds, the chosen step's
     test rollouts on evaluation seeds, the two share no initial state, and a second call reuses the files."""

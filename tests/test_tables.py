@@ -309,20 +309,22 @@ def test_pack_an_averaged_checkpoint_as_fixed_in_advance(tmp_path):
 
 
 def _eval_json(path: Path, run: Path, step: int, successes: list[bool], seed0: int = 1000000,
-               blank: list | None = None) -> Path:  # fmt: skip
+               blank: list | None = None, blank_cameras: list | None = None) -> Path:  # fmt: skip
     """An evaluation of ``run``'s checkpoint at ``step`` with one record per episode (seeds from ``seed0``)."""
     records = [{"seed": seed0 + i, "is_success": ok} for i, ok in enumerate(successes)]
     path.write_text(json.dumps({
         "task": "usb_mate", "policy_path": f"{run}/checkpoints/{step:06d}/pretrained_model",
         "episodes": len(records), "success_rate": sum(successes) / len(records), "blank_tactile": blank,
+        **({"blank_cameras": blank_cameras} if blank_cameras is not None else {}),
         "inference": {"n_action_steps": 1, "temporal_ensemble_coeff": 0.01}, "episode_records": records}))  # fmt: skip
     return path
 
 
 def test_steps_table_pools_disjoint_seeds_and_separates_blanked_pads(tmp_path):
     """Success against training steps from a packed run's evaluations: two halves of one checkpoint's
-    evaluation seeds pool into one cell, a repeat of seeds already counted adds nothing, the pads-blanked
-    evaluation gets its own row, and the mean row averages the seeds' rates at each step (by hand)."""
+    evaluation seeds pool into one cell, a repeat of seeds already counted adds nothing, the pads-blanked,
+    cameras-blanked and both-blanked evaluations get a row each, and the mean row averages the seeds' rates at
+    each step (by hand)."""
     from sata.experiments.pack import pack
 
     out = tmp_path / "bench"
@@ -338,7 +340,10 @@ def test_steps_table_pools_disjoint_seeds_and_separates_blanked_pads(tmp_path):
             extra = [_eval_json(d / "a.json", run, 100, [True, False]),  # seeds 1000000-1
                      _eval_json(d / "b.json", run, 100, [False, False], seed0=1000002),  # seeds 1000002-3
                      _eval_json(d / "c.json", run, 100, [True, True]),  # seeds 1000000-1 again: not counted
-                     _eval_json(d / "d.json", run, 200, [False, False, False, True], blank=[])]  # fmt: skip
+                     _eval_json(d / "d.json", run, 200, [False, False, False, True], blank=[]),
+                     _eval_json(d / "e.json", run, 200, [True, True, True, False], blank_cameras=[]),
+                     _eval_json(d / "f.json", run, 200, [False, False, False, False], blank=[],
+                                blank_cameras=["head"])]  # fmt: skip
         pack(run, [log], [0], ev, extra, "sata", seed, out, "cpu", "", "")
     md, rows, sources = tables.steps_table(tables.load_runs(out))
     body = _md_rows(md)
@@ -346,9 +351,15 @@ def test_steps_table_pools_disjoint_seeds_and_separates_blanked_pads(tmp_path):
     assert body[1:] == [["SaTA (Ours)", "0", "1/4", "2/4"], ["SaTA (Ours)", "1", "", "3/4"],
                         ["SaTA (Ours)", "mean", "25 (1)", "62 (2)"],  # (2/4 + 3/4) / 2 = 62.5 %
                         ["SaTA (Ours), pads blanked", "0", "", "1/4"],
-                        ["SaTA (Ours), pads blanked", "mean", "", "25 (1)"]]  # fmt: skip
+                        ["SaTA (Ours), pads blanked", "mean", "", "25 (1)"],
+                        ["SaTA (Ours), cameras blanked", "0", "", "3/4"],
+                        ["SaTA (Ours), cameras blanked", "mean", "", "75 (1)"],
+                        ["SaTA (Ours), pads and cameras blanked", "0", "", "0/4"],
+                        ["SaTA (Ours), pads and cameras blanked", "mean", "", "0 (1)"]]  # fmt: skip
     by = {(r["metric"], r["method"]): r for r in rows}
     assert by[("success_rate@step200", "sata")]["mean"] == "0.625"
+    assert by[("success_rate@step200+blanked", "sata")]["mean"] == "0.25"
+    assert by[("success_rate@step200+cameras_blanked", "sata")]["mean"] == "0.75"
     assert sources["steps/usb_mate/success_rate@step100/sata"] == [
         "runs/usb_mate/sata/seed0/evals/a.json", "runs/usb_mate/sata/seed0/evals/b.json"]  # fmt: skip
 

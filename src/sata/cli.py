@@ -355,6 +355,9 @@ def _eval_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--blank-tactile", nargs="*", metavar="LINK",
                    help="sensor ablation: give the policy these pads' no-contact reading every step (no LINK: "
                         "every pad), to measure what touch contributes in closed loop")  # fmt: skip
+    p.add_argument("--blank-cameras", nargs="*", metavar="CAMERA",
+                   help="sensor ablation: give the policy a uniform image (its normaliser's mean colour: normalised 0) "
+                        "in place of these cameras' (no CAMERA: every camera), to measure what vision contributes")
 
 
 def _rollout_settings(args: argparse.Namespace) -> dict | None:
@@ -394,6 +397,7 @@ def _run_eval(args: argparse.Namespace) -> int:
                           video_dir=args.video, n_videos=args.videos, device=args.device, inference=inference,
                           seed_range=seed_range,
                           progress_path=progress, blank_tactile=args.blank_tactile,
+                          blank_cameras=args.blank_cameras,
                           env_overrides=dict(args.env) or None)  # fmt: skip
     except (FileNotFoundError, ValueError) as e:  # a bad checkpoint or argument: one line, no traceback
         print(f"error: {e}", file=sys.stderr)

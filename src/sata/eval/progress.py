@@ -29,10 +29,12 @@ def progress_path_for(json_path: str | Path) -> Path:
 
 
 def evaluation_key(checkpoint: Path, task: str, seeds: list[int], seed_range: str, env_overrides: dict | None,
-                   inference: dict, blank_tactile: list[str] | None = None) -> dict[str, Any]:  # fmt: skip
+                   inference: dict, blank_tactile: list[str] | None = None,
+                   blank_cameras: list[str] | None = None) -> dict[str, Any]:  # fmt: skip
     """The header: what an episode record depends on (JSON-normalised, so it compares with a header read back)."""
     key = {"format": FORMAT, "task": task, "seed_range": seed_range, "seeds": list(seeds),
            "env_overrides": env_overrides or {}, "inference": inference or {}, "blank_tactile": blank_tactile,
+           **({"blank_cameras": blank_cameras} if blank_cameras is not None else {}),
            "weights_sha256": sha256_file(checkpoint / "model.safetensors"),
            "config_sha256": sha256_file(checkpoint / "config.json")}  # fmt: skip
     return json.loads(json.dumps(key))

@@ -218,8 +218,51 @@ def blank_tactile_images(env, links: list[str] | None) -> dict[str, np.ndarray]:
     return blank
 
 
+def image_mean_rgb(pre, key: str) -> np.ndarray | None:
+    """The per-channel mean (3,) in [0, 1] that the checkpoint's normaliser subtracts from image ``key`` (with
+    LeRobot's default ``use_imagenet_stats``, ImageNet's mean colour; else the training dataset's), or None when
+    the preprocessor does not normalise that key by mean and std."""
+    for step in getattr(pre, "steps", []):
+        stats = getattr(step, "stats", None) or {}
+        mode = (getattr(step, "norm_map", None) or {}).get(_feature_type(step, key))
+        if key in stats and "mean" in stats[key] and str(getattr(mode, "value", mode)) == "MEAN_STD":
+            mean = np.asarray(stats[key]["mean"].detach().cpu() if hasattr(stats[key]["mean"], "detach")
+                              else stats[key]["mean"], np.float64).reshape(-1)  # (3, 1, 1) -> (3,)
+            return mean if mean.size == 3 else None
+    return None
+
+
+def _feature_type(step, key: str):
+    feature = (getattr(step, "features", None) or {}).get(key)
+    return getattr(feature, "type", None)
+
+
+def blank_camera_images(env, cameras: list[str] | None, pre=None) -> dict[str, np.ndarray]:
+    """A sensor ablation for the cameras: observation key -> the (H, W, 3) uint8 image the policy is given in
+    place of the named cameras' (all of them for an empty list; none for ``None``), one uniform colour that
+    carries no information: the checkpoint's normalisation mean (so the normalised input is 0 to within half a
+    code step) where the preprocessor ``pre`` normalises by mean and std, mid-grey (128) otherwise. Unknown
+    cameras are refused with the task's cameras listed."""
+    if cameras is None:
+        return {}
+    known = list(env.config.cameras)
+    unknown = [c for c in cameras if c not in known]
+    if unknown:
+        raise ValueError(f"unknown camera(s) {', '.join(map(repr, unknown))} for task {env.name!r}; its cameras: "
+                         f"{', '.join(known) or '(none)'}")  # fmt: skip
+    blank: dict[str, np.ndarray] = {}
+    for cam in cameras or known:
+        key = f"observation.images.{cam}"
+        h, w, _ = env.observation_space[key].shape
+        mean = image_mean_rgb(pre, key) if pre is not None else None
+        rgb = np.full(3, 128, np.uint8) if mean is None else np.clip(np.rint(mean * 255.0), 0, 255).astype(np.uint8)
+        blank[key] = np.broadcast_to(rgb, (h, w, 3)).copy()  # (3,) -> (H, W, 3)
+    return blank
+
+
 def _episodes(args: tuple) -> list[dict]:
-    policy_path, task, seeds, device, video_dir, video_seeds, overrides, inference, progress_path, blank = args
+    (policy_path, task, seeds, device, video_dir, video_seeds, overrides, inference, progress_path, blank,
+     blank_cams) = args
     import torch
 
     import sata  # noqa: F401  (MUJOCO_GL before mujoco)
@@ -232,6 +275,7 @@ def _episodes(args: tuple) -> list[dict]:
         overrides.setdefault("privileged_state", True)
     env = make(task, **overrides)
     blank_images = blank_tactile_images(env, blank)  # a sensor ablation: these pads always read "no contact"
+    blank_images.update(blank_camera_images(env, blank_cams, pre))  # these cameras show one uniform colour
     records = []
     for seed in seeds:
         obs, info = env.reset(seed=seed)
@@ -284,6 +328,7 @@ def evaluate(
     seed_range: str = "evaluation",
     progress_path: str | Path | None = None,
     blank_tactile: list[str] | None = None,
+    blank_cameras: list[str] | None = None,
 ) -> dict:
     """Rolls the policy out on ``episodes`` evaluation seeds; returns the summary and per-episode records.
     ``inference``: ``inference_settings(...)`` overrides of the checkpoint's chunk execution. ``seed_range``
@@ -295,7 +340,9 @@ def evaluate(
     already in it for the same checkpoint, seeds and settings are not run again (``resumed_episodes``). The
     caller removes it once the result is written. ``blank_tactile``: a sensor ablation, the tactile links whose
     images the policy is given as the no-contact reading every step (an empty list: every pad), to measure
-    what touch contributes in closed loop; ``None`` (default) gives the policy every reading."""
+    what touch contributes in closed loop; ``None`` (default) gives the policy every reading. ``blank_cameras``:
+    the same for cameras (``blank_camera_images``: a uniform image of the normalisation's mean colour), to
+    measure what vision contributes; both may be given."""
     from sata.data.seeds import collection_seeds, evaluation_seeds, validation_seeds
     from sata.envs import task_class
 
@@ -307,13 +354,17 @@ def evaluate(
         raise ValueError(f"episodes must be >= 1, got {episodes}")
     if workers < 1:
         raise ValueError(f"workers must be >= 1, got {workers}")
-    if blank_tactile is not None:  # unknown links fail here, before any worker starts
+    if blank_tactile is not None or blank_cameras is not None:  # unknown names fail here, before any worker
         from sata.envs import make
 
-        blank_tactile = list(blank_tactile)
+        blank_tactile = None if blank_tactile is None else list(blank_tactile)
+        blank_cameras = None if blank_cameras is None else list(blank_cameras)
         probe = make(task, **(env_overrides or {}))
-        blank_tactile_images(probe, blank_tactile)
-        probe.close()
+        try:
+            blank_tactile_images(probe, blank_tactile)
+            blank_camera_images(probe, blank_cameras)
+        finally:
+            probe.close()
     warnings = check_checkpoint(policy_path, task, env_overrides)
     path = resolve_checkpoint(policy_path)
     config = json.loads((path / "config.json").read_text())
@@ -325,13 +376,14 @@ def evaluate(
         from sata.eval import progress
 
         progress_path = Path(progress_path)
-        key = progress.evaluation_key(path, task, seeds, seed_range, env_overrides, inference, blank_tactile)
+        key = progress.evaluation_key(path, task, seeds, seed_range, env_overrides, inference, blank_tactile,
+                                      blank_cameras)
         done, note = progress.resume(progress_path, key)
         warnings += [note] if note else []
     todo = [s for s in seeds if s not in done]
     workers = max(1, min(workers, len(todo)))
     jobs = [(str(path), task, todo[i::workers], device, video_dir, video_seeds, env_overrides, inference,
-             None if progress_path is None else str(progress_path), blank_tactile)
+             None if progress_path is None else str(progress_path), blank_tactile, blank_cameras)
             for i in range(workers)]  # fmt: skip
     t0 = time.perf_counter()
     if not todo:
@@ -353,6 +405,7 @@ def evaluate(
         "env_overrides": env_overrides or {},
         "inference": {k: inference.get(k, config.get(k)) for k in INFERENCE_KEYS},
         "blank_tactile": blank_tactile,
+        "blank_cameras": blank_cameras,
         "wall_s": time.perf_counter() - t0,
         "resumed_episodes": len(done),
         "warnings": warnings,
@@ -375,7 +428,9 @@ def format_summary(result: dict) -> str:
             + ("  [collection seeds: a diagnostic]" if result.get("seed_range") == "collection" else "")
             + ("  [validation seeds]" if result.get("seed_range") == "validation" else "")
             + (f"  [tactile blanked: {', '.join(result['blank_tactile']) or 'every pad'}]"
-               if result.get("blank_tactile") is not None else ""))  # fmt: skip
+               if result.get("blank_tactile") is not None else "")
+            + (f"  [cameras blanked: {', '.join(result['blank_cameras']) or 'every camera'}]"
+               if result.get("blank_cameras") is not None else ""))  # fmt: skip
 
 
 def _inference_text(inference: dict) -> str:

@@ -375,12 +375,25 @@ def _outcomes(ev: dict) -> dict[int, bool]:
     return {int(r["seed"]): bool(r["is_success"]) for r in ev.get("episode_records") or []}
 
 
+# The sensor ablations of ``sata eval`` (``--blank-tactile``, ``--blank-cameras``): the steps table's row label ->
+# the suffix of its CSV metric ("" for the inputs as trained; pads blanked keeps its earlier "+blanked").
+ABLATIONS = {"": "", "pads blanked": "+blanked", "cameras blanked": "+cameras_blanked",
+             "pads and cameras blanked": "+all_blanked"}  # fmt: skip
+
+
+def _ablation(ev: dict) -> str:
+    """Which inputs an evaluation blanked, as an ABLATIONS label."""
+    pads, cams = ev.get("blank_tactile") is not None, ev.get("blank_cameras") is not None
+    return {(False, False): "", (True, False): "pads blanked", (False, True): "cameras blanked",
+            (True, True): "pads and cameras blanked"}[(pads, cams)]  # fmt: skip
+
+
 def steps_table(runs: list[dict]) -> tuple[str, list[dict], dict]:
     """(markdown, csv rows, sources) of success against training steps (the ladder's rung 2): every evaluation
-    of a run (``eval.json`` and ``evals/*.json``) by the step of its checkpoint, the pads as trained or blanked
-    (``--blank-tactile``), with the final evaluation's inference setting and seed range; evaluations of one
-    checkpoint on disjoint evaluation seeds are pooled. Cells: successes / episodes per seed; the mean row averages the
-    per-seed rates over the seeds evaluated at that step."""
+    of a run (``eval.json`` and ``evals/*.json``) by the step of its checkpoint, the inputs as trained or blanked
+    (``--blank-tactile``, ``--blank-cameras``: one row each), with the final evaluation's inference setting and
+    seed range; evaluations of one checkpoint on disjoint evaluation seeds are pooled. Cells: successes /
+    episodes per seed; the mean row averages the per-seed rates over the seeds evaluated at that step."""
     groups = _group(runs)
     md, csv_rows, sources = "## Success against training steps\n\n", [], {}
     blocks = []
@@ -389,14 +402,14 @@ def steps_table(runs: list[dict]) -> tuple[str, list[dict], dict]:
             {m for t, m in groups if t == task} - set(METHOD_ORDER)
         )
         for m in methods:
-            for blanked in (False, True):
+            for blanked in ABLATIONS:
                 per_seed: dict[int, dict[int, tuple[dict[int, bool], list[str]]]] = {}
                 for r in groups[(task, m)]:
                     final = r["evals"]["eval"]
                     evs = [{**final, "_source": f"{r['dir']}/eval.json"}, *r.get("other_evals", [])]
                     for ev in evs:
                         step = _checkpoint_step(ev)
-                        if (step is None or (ev.get("blank_tactile") is not None) != blanked
+                        if (step is None or _ablation(ev) != blanked
                                 or ev.get("inference") != final.get("inference")
                                 or ev.get("seed_range") != final.get("seed_range")):  # fmt: skip
                             continue
@@ -414,7 +427,7 @@ def steps_table(runs: list[dict]) -> tuple[str, list[dict], dict]:
         steps = sorted({s for b in tb for ps in b[3].values() for s in ps})
         rows = []
         for _, m, blanked, per_seed in tb:
-            name = METHOD_NAMES.get(m, m) + (", pads blanked" if blanked else "")
+            name = METHOD_NAMES.get(m, m) + (f", {blanked}" if blanked else "")
             for seed in sorted(per_seed):
                 row = [name, str(seed)]
                 for s in steps:
@@ -431,7 +444,7 @@ def steps_table(runs: list[dict]) -> tuple[str, list[dict], dict]:
                         "ci_kind": None}  # fmt: skip
                 text = "" if not rates else f"{100 * cell['mean']:.0f} ({len(rates)})"
                 row.append(text)
-                metric = f"success_rate@step{s}" + ("+blanked" if blanked else "")
+                metric = f"success_rate@step{s}" + ABLATIONS[blanked]
                 csv_rows.append(_csv_row("steps", task, metric, m, cell, text))
                 sources[f"steps/{task}/{metric}/{m}"] = srcs
             rows.append(row)
