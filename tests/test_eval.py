@@ -233,17 +233,12 @@ def test_an_interrupted_evaluation_resumes_from_its_finished_episodes(act_checkp
     assert not path.exists()
 
 
-def test_blank_tactile_gives_the_policy_the_no_contact_reading(act_checkpoint, monkeypatch):
-    """The sensor ablation (``sata eval --blank-tactile``): the blanked pads reach the policy as depth 0 and
-    zero shear (code 128, TactileImageConfig's fixed scale), every other input as the environment gave it; the
-    environment itself still feels the contact (the plug is grasped from the first step in ``usb_insert``)."""
-    import json
-
+def _spy_policy_inputs(monkeypatch) -> list[dict]:
+    """A list that collects a copy of every observation the evaluated policy is given (after any ablation)."""
     import numpy as np
 
     from sata.eval import rollout
 
-    _, out = act_checkpoint
     seen: list[dict] = []
     real = rollout.to_policy_batch
 
@@ -252,6 +247,20 @@ def test_blank_tactile_gives_the_policy_the_no_contact_reading(act_checkpoint, m
         return real(obs, task, image_keys)
 
     monkeypatch.setattr(rollout, "to_policy_batch", spy)
+    return seen
+
+
+def test_blank_tactile_gives_the_policy_the_no_contact_reading(act_checkpoint, monkeypatch):
+    """The sensor ablation (``sata eval --blank-tactile``): the blanked pads reach the policy as depth 0 and
+    zero shear (code 128, TactileImageConfig's fixed scale), every other input as the environment gave it; the
+    environment itself still feels the contact (the plug is grasped from the first step in ``usb_insert``)."""
+    import json
+
+    import numpy as np
+
+
+    _, out = act_checkpoint
+    seen = _spy_policy_inputs(monkeypatch)
     overrides = {"episode_s": 0.2}
     evaluate(out, "usb_insert", 1, env_overrides=overrides)
     truth, seen[:] = list(seen), []
@@ -291,14 +300,7 @@ def test_blank_cameras_gives_the_policy_its_normalisers_mean_colour(act_checkpoi
     from sata.eval import rollout
 
     _, out = act_checkpoint
-    seen: list[dict] = []
-    real = rollout.to_policy_batch
-
-    def spy(obs, task, image_keys=None):
-        seen.append({k: np.array(v) for k, v in obs.items()})
-        return real(obs, task, image_keys)
-
-    monkeypatch.setattr(rollout, "to_policy_batch", spy)
+    seen = _spy_policy_inputs(monkeypatch)
     overrides = {"episode_s": 0.2}
     evaluate(out, "usb_insert", 1, env_overrides=overrides)
     truth, seen[:] = list(seen), []

@@ -205,13 +205,8 @@ def blank_tactile_images(env, links: list[str] | None) -> dict[str, np.ndarray]:
 
     if links is None:
         return {}
-    known = list(env.sensor_links)
-    unknown = [link for link in links if link not in known]
-    if unknown:
-        raise ValueError(f"unknown tactile sensor link(s) {', '.join(map(repr, unknown))} for task "
-                         f"{env.name!r}; its sensor links: {', '.join(known)}")  # fmt: skip
     blank: dict[str, np.ndarray] = {}
-    for link in links or known:
+    for link in _named(env, "tactile sensor link", "sensor links", links, list(env.sensor_links)):
         key = tactile_key(link)
         rows, cols, _ = env.observation_space[key].shape
         blank[key] = encode_tactile(np.zeros((3, rows, cols), np.float32))  # (3, R, C) -> (R, C, 3) uint8
@@ -222,19 +217,25 @@ def image_mean_rgb(pre, key: str) -> np.ndarray | None:
     """The per-channel mean (3,) in [0, 1] that the checkpoint's normaliser subtracts from image ``key`` (with
     LeRobot's default ``use_imagenet_stats``, ImageNet's mean colour; else the training dataset's), or None when
     the preprocessor does not normalise that key by mean and std."""
-    for step in getattr(pre, "steps", []):
-        stats = getattr(step, "stats", None) or {}
-        mode = (getattr(step, "norm_map", None) or {}).get(_feature_type(step, key))
-        if key in stats and "mean" in stats[key] and str(getattr(mode, "value", mode)) == "MEAN_STD":
-            mean = np.asarray(stats[key]["mean"].detach().cpu() if hasattr(stats[key]["mean"], "detach")
-                              else stats[key]["mean"], np.float64).reshape(-1)  # (3, 1, 1) -> (3,)
+    for step in getattr(pre, "steps", []):  # LeRobot's NormalizerProcessorStep has stats, features, norm_map
+        stats = (getattr(step, "stats", None) or {}).get(key, {})
+        feature = (getattr(step, "features", None) or {}).get(key)
+        mode = (getattr(step, "norm_map", None) or {}).get(getattr(feature, "type", None))
+        if "mean" in stats and str(getattr(mode, "value", mode)) == "MEAN_STD":
+            mean = np.asarray(stats["mean"].cpu() if hasattr(stats["mean"], "cpu") else stats["mean"], np.float64)
+            mean = mean.reshape(-1)  # (3, 1, 1) -> (3,)
             return mean if mean.size == 3 else None
     return None
 
 
-def _feature_type(step, key: str):
-    feature = (getattr(step, "features", None) or {}).get(key)
-    return getattr(feature, "type", None)
+def _named(env, kind: str, listed: str, names: list[str], known: list[str]) -> list[str]:
+    """``names`` (every known one for an empty list), each checked against ``known``: an unknown ``kind`` is
+    refused with the task's ``listed`` (e.g. "cameras") named."""
+    unknown = [n for n in names if n not in known]
+    if unknown:
+        raise ValueError(f"unknown {kind}(s) {', '.join(map(repr, unknown))} for task {env.name!r}; its {listed}: "
+                         f"{', '.join(known) or '(none)'}")  # fmt: skip
+    return list(names) or known
 
 
 def blank_camera_images(env, cameras: list[str] | None, pre=None) -> dict[str, np.ndarray]:
@@ -245,13 +246,8 @@ def blank_camera_images(env, cameras: list[str] | None, pre=None) -> dict[str, n
     cameras are refused with the task's cameras listed."""
     if cameras is None:
         return {}
-    known = list(env.config.cameras)
-    unknown = [c for c in cameras if c not in known]
-    if unknown:
-        raise ValueError(f"unknown camera(s) {', '.join(map(repr, unknown))} for task {env.name!r}; its cameras: "
-                         f"{', '.join(known) or '(none)'}")  # fmt: skip
     blank: dict[str, np.ndarray] = {}
-    for cam in cameras or known:
+    for cam in _named(env, "camera", "cameras", cameras, list(env.config.cameras)):
         key = f"observation.images.{cam}"
         h, w, _ = env.observation_space[key].shape
         mean = image_mean_rgb(pre, key) if pre is not None else None
