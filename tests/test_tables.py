@@ -309,13 +309,15 @@ def test_pack_an_averaged_checkpoint_as_fixed_in_advance(tmp_path):
 
 
 def _eval_json(path: Path, run: Path, step: int, successes: list[bool], seed0: int = 1000000,
-               blank: list | None = None, blank_cameras: list | None = None) -> Path:  # fmt: skip
+               blank: list | None = None, blank_cameras: list | None = None,
+               env: dict | None = None) -> Path:  # fmt: skip
     """An evaluation of ``run``'s checkpoint at ``step`` with one record per episode (seeds from ``seed0``)."""
     records = [{"seed": seed0 + i, "is_success": ok} for i, ok in enumerate(successes)]
     path.write_text(json.dumps({
         "task": "usb_mate", "policy_path": f"{run}/checkpoints/{step:06d}/pretrained_model",
         "episodes": len(records), "success_rate": sum(successes) / len(records), "blank_tactile": blank,
         **({"blank_cameras": blank_cameras} if blank_cameras is not None else {}),
+        **({"env_overrides": env} if env is not None else {}),
         "inference": {"n_action_steps": 1, "temporal_ensemble_coeff": 0.01}, "episode_records": records}))  # fmt: skip
     return path
 
@@ -323,7 +325,8 @@ def _eval_json(path: Path, run: Path, step: int, successes: list[bool], seed0: i
 def test_steps_table_pools_disjoint_seeds_and_separates_blanked_pads(tmp_path):
     """Success against training steps from a packed run's evaluations: two halves of one checkpoint's
     evaluation seeds pool into one cell, a repeat of seeds already counted adds nothing, the pads-blanked,
-    cameras-blanked and both-blanked evaluations get a row each, and the mean row averages the seeds' rates at
+    cameras-blanked and both-blanked evaluations get a row each, an evaluation on another task variant (the
+    base moved) gets its own row instead of pooling with the final one, and the mean row averages the seeds' rates at
     each step (by hand)."""
     from sata.experiments.pack import pack
 
@@ -343,7 +346,10 @@ def test_steps_table_pools_disjoint_seeds_and_separates_blanked_pads(tmp_path):
                      _eval_json(d / "d.json", run, 200, [False, False, False, True], blank=[]),
                      _eval_json(d / "e.json", run, 200, [True, True, True, False], blank_cameras=[]),
                      _eval_json(d / "f.json", run, 200, [False, False, False, False], blank=[],
-                                blank_cameras=["head"])]  # fmt: skip
+                                blank_cameras=["head"]),
+                     # the base moved, on seeds the final evaluation did not run: a row of its own, not pooled
+                     _eval_json(d / "g.json", run, 200, [True, False], seed0=1000004,
+                                env={"base_pos_m": [0, 0.1, 0.35]})]  # fmt: skip
         pack(run, [log], [0], ev, extra, "sata", seed, out, "cpu", "", "")
     md, rows, sources = tables.steps_table(tables.load_runs(out))
     body = _md_rows(md)
@@ -355,11 +361,14 @@ def test_steps_table_pools_disjoint_seeds_and_separates_blanked_pads(tmp_path):
                         ["SaTA (Ours), cameras blanked", "0", "", "3/4"],
                         ["SaTA (Ours), cameras blanked", "mean", "", "75 (1)"],
                         ["SaTA (Ours), pads and cameras blanked", "0", "", "0/4"],
-                        ["SaTA (Ours), pads and cameras blanked", "mean", "", "0 (1)"]]  # fmt: skip
+                        ["SaTA (Ours), pads and cameras blanked", "mean", "", "0 (1)"],
+                        ["SaTA (Ours), base_pos_m=[0, 0.1, 0.35]", "0", "", "1/2"],
+                        ["SaTA (Ours), base_pos_m=[0, 0.1, 0.35]", "mean", "", "50 (1)"]]  # fmt: skip
     by = {(r["metric"], r["method"]): r for r in rows}
     assert by[("success_rate@step200", "sata")]["mean"] == "0.625"
     assert by[("success_rate@step200+blanked", "sata")]["mean"] == "0.25"
     assert by[("success_rate@step200+cameras_blanked", "sata")]["mean"] == "0.75"
+    assert by[("success_rate@step200+env:base_pos_m=[0,0.1,0.35]", "sata")]["mean"] == "0.5"
     assert sources["steps/usb_mate/success_rate@step100/sata"] == [
         "runs/usb_mate/sata/seed0/evals/a.json", "runs/usb_mate/sata/seed0/evals/b.json"]  # fmt: skip
 

@@ -388,11 +388,21 @@ def _ablation(ev: dict) -> str:
             (True, True): "pads and cameras blanked"}[(pads, cams)]  # fmt: skip
 
 
+def _env_change(ev: dict, final: dict) -> str:
+    """The task-config overrides in which an evaluation differs from the run's final one (e.g. the base moved
+    for a transfer probe), as ``key=value`` text; "" when it ran on the same variant."""
+    a, b = ev.get("env_overrides") or {}, final.get("env_overrides") or {}
+    changed = sorted(k for k in {*a, *b} if a.get(k, "default") != b.get(k, "default"))
+    return " ".join(f"{k}={json.dumps(a[k], separators=(', ', ':')) if k in a else 'default'}" for k in changed)
+
+
 def steps_table(runs: list[dict]) -> tuple[str, list[dict], dict]:
     """(markdown, csv rows, sources) of success against training steps (the ladder's rung 2): every evaluation
     of a run (``eval.json`` and ``evals/*.json``) by the step of its checkpoint, the inputs as trained or blanked
-    (``--blank-tactile``, ``--blank-cameras``: one row each), with the final evaluation's inference setting and
-    seed range; evaluations of one checkpoint on disjoint evaluation seeds are pooled. Cells: successes /
+    (``--blank-tactile``, ``--blank-cameras``: one row each) and on the task variant of the final evaluation or
+    another (an ``--env`` override it does not share, e.g. the base moved: a row of its own, named by the
+    override), with the final evaluation's inference setting and seed range; evaluations of one checkpoint, one
+    variant and disjoint evaluation seeds are pooled. Cells: successes /
     episodes per seed; the mean row averages the per-seed rates over the seeds evaluated at that step."""
     groups = _group(runs)
     md, csv_rows, sources = "## Success against training steps\n\n", [], {}
@@ -402,32 +412,35 @@ def steps_table(runs: list[dict]) -> tuple[str, list[dict], dict]:
             {m for t, m in groups if t == task} - set(METHOD_ORDER)
         )
         for m in methods:
-            for blanked in ABLATIONS:
-                per_seed: dict[int, dict[int, tuple[dict[int, bool], list[str]]]] = {}
-                for r in groups[(task, m)]:
-                    final = r["evals"]["eval"]
-                    evs = [{**final, "_source": f"{r['dir']}/eval.json"}, *r.get("other_evals", [])]
-                    for ev in evs:
-                        step = _checkpoint_step(ev)
-                        if (step is None or _ablation(ev) != blanked
-                                or ev.get("inference") != final.get("inference")
-                                or ev.get("seed_range") != final.get("seed_range")):  # fmt: skip
-                            continue
-                        outcomes, srcs = per_seed.setdefault(r["seed"], {}).setdefault(step, ({}, []))
-                        new = {k: v for k, v in _outcomes(ev).items() if k not in outcomes}
-                        if new:
-                            outcomes.update(new)
-                            srcs.append(ev["_source"])
-                if per_seed:
-                    blocks.append((task, m, blanked, per_seed))
+            variants: dict[tuple[int, str, str], dict] = {}  # (order, ablation, env) -> seed -> step -> cell
+            for r in groups[(task, m)]:
+                final = r["evals"]["eval"]
+                evs = [{**final, "_source": f"{r['dir']}/eval.json"}, *r.get("other_evals", [])]
+                for ev in evs:
+                    step = _checkpoint_step(ev)
+                    if (step is None or ev.get("inference") != final.get("inference")
+                            or ev.get("seed_range") != final.get("seed_range")):  # fmt: skip
+                        continue
+                    blanked, env = _ablation(ev), _env_change(ev, final)
+                    key = (0 if not env else 1, env, blanked)
+                    per_seed = variants.setdefault(key, {})
+                    outcomes, srcs = per_seed.setdefault(r["seed"], {}).setdefault(step, ({}, []))
+                    new = {k: v for k, v in _outcomes(ev).items() if k not in outcomes}
+                    if new:
+                        outcomes.update(new)
+                        srcs.append(ev["_source"])
+            order = list(ABLATIONS)
+            for key in sorted(variants, key=lambda k: (k[0], k[1], order.index(k[2]))):
+                if variants[key]:
+                    blocks.append((task, m, key[2], key[1], variants[key]))
     if not blocks:
         return md + "No evaluations of saved checkpoints.\n", csv_rows, sources
     for task in _ordered_tasks({b[0] for b in blocks}):
         tb = [b for b in blocks if b[0] == task]
-        steps = sorted({s for b in tb for ps in b[3].values() for s in ps})
+        steps = sorted({s for b in tb for ps in b[4].values() for s in ps})
         rows = []
-        for _, m, blanked, per_seed in tb:
-            name = METHOD_NAMES.get(m, m) + (f", {blanked}" if blanked else "")
+        for _, m, blanked, env, per_seed in tb:
+            name = ", ".join(x for x in (METHOD_NAMES.get(m, m), blanked, env) if x)
             for seed in sorted(per_seed):
                 row = [name, str(seed)]
                 for s in steps:
@@ -444,7 +457,7 @@ def steps_table(runs: list[dict]) -> tuple[str, list[dict], dict]:
                         "ci_kind": None}  # fmt: skip
                 text = "" if not rates else f"{100 * cell['mean']:.0f} ({len(rates)})"
                 row.append(text)
-                metric = f"success_rate@step{s}" + ABLATIONS[blanked]
+                metric = f"success_rate@step{s}" + ABLATIONS[blanked] + (f"+env:{env.replace(' ', '')}" if env else "")
                 csv_rows.append(_csv_row("steps", task, metric, m, cell, text))
                 sources[f"steps/{task}/{metric}/{m}"] = srcs
             rows.append(row)
