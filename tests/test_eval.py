@@ -258,7 +258,6 @@ def test_blank_tactile_gives_the_policy_the_no_contact_reading(act_checkpoint, m
 
     import numpy as np
 
-
     _, out = act_checkpoint
     seen = _spy_policy_inputs(monkeypatch)
     overrides = {"episode_s": 0.2}

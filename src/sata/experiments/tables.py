@@ -412,7 +412,7 @@ def steps_table(runs: list[dict]) -> tuple[str, list[dict], dict]:
             {m for t, m in groups if t == task} - set(METHOD_ORDER)
         )
         for m in methods:
-            variants: dict[tuple[int, str, str], dict] = {}  # (order, ablation, env) -> seed -> step -> cell
+            variants: dict[tuple[str, str], dict] = {}  # (env change, ablation) -> seed -> step -> cell
             for r in groups[(task, m)]:
                 final = r["evals"]["eval"]
                 evs = [{**final, "_source": f"{r['dir']}/eval.json"}, *r.get("other_evals", [])]
@@ -421,18 +421,15 @@ def steps_table(runs: list[dict]) -> tuple[str, list[dict], dict]:
                     if (step is None or ev.get("inference") != final.get("inference")
                             or ev.get("seed_range") != final.get("seed_range")):  # fmt: skip
                         continue
-                    blanked, env = _ablation(ev), _env_change(ev, final)
-                    key = (0 if not env else 1, env, blanked)
-                    per_seed = variants.setdefault(key, {})
+                    per_seed = variants.setdefault((_env_change(ev, final), _ablation(ev)), {})
                     outcomes, srcs = per_seed.setdefault(r["seed"], {}).setdefault(step, ({}, []))
                     new = {k: v for k, v in _outcomes(ev).items() if k not in outcomes}
                     if new:
                         outcomes.update(new)
                         srcs.append(ev["_source"])
-            order = list(ABLATIONS)
-            for key in sorted(variants, key=lambda k: (k[0], k[1], order.index(k[2]))):
-                if variants[key]:
-                    blocks.append((task, m, key[2], key[1], variants[key]))
+            order = list(ABLATIONS)  # the final evaluation's variant ("") first, then each by name
+            for env, blanked in sorted(variants, key=lambda k: (k[0], order.index(k[1]))):
+                blocks.append((task, m, blanked, env, variants[(env, blanked)]))
     if not blocks:
         return md + "No evaluations of saved checkpoints.\n", csv_rows, sources
     for task in _ordered_tasks({b[0] for b in blocks}):
