@@ -346,3 +346,56 @@ def test_arm_ik_matches_mujoco():
         q_ik = env.arm_q_for_palm(T, q_near=q[:6])
         np.testing.assert_allclose(q_ik, q[:6], atol=1e-9)
     env.close()
+
+
+GRASP_TASKS = tuple(t for t in TASKS if t != "card_slide")
+
+
+@pytest.mark.parametrize("task", GRASP_TASKS)
+def test_arm_start_moves_the_task_in_the_arm_frame_and_not_in_the_hand_frame(task):
+    """arm_start_m (the transfer experiment's regions on the grasp tasks) moves the hand, the pads and the socket
+    or port by the same vector in the arm's base frame, read from MuJoCo's bodies, and changes nothing in the hand
+    frame: the pads' poses in the palm and the tactile images are those of the unmoved episode."""
+    shift = np.array([0.02, 0.08, -0.01])
+    e0, e1 = make(task, cameras=()), make(task, cameras=(), arm_start_m=tuple(shift))
+    assert e0.starts_from_grasp
+    o0, _ = e0.reset(seed=7)
+    o1, _ = e1.reset(seed=7)
+    for k, side in enumerate(e0.sides):
+        arm = slice(28 * k, 28 * k + 3)  # each arm's x, y, z joints (ROBOT_JOINTS per side)
+        np.testing.assert_allclose(o1["observation.state"][arm] - o0["observation.state"][arm], shift, atol=1e-6)
+        for link in (n for n in e0.sensor_links if n.startswith(side)):
+            in_palm = [np.linalg.solve(e.palm_pose(side), e.body_pose(link)) for e in (e0, e1)]
+            np.testing.assert_allclose(in_palm[1], in_palm[0], atol=1e-9)
+            in_base = [np.linalg.solve(e.T_world_bases[side], e.body_pose(link)) for e in (e0, e1)]
+            np.testing.assert_allclose(in_base[1][:3, 3] - in_base[0][:3, 3], shift, atol=1e-9)
+            np.testing.assert_allclose(in_base[1][:3, :3], in_base[0][:3, :3], atol=1e-9)
+    rest = np.ones(len(e0.joint_names), bool)
+    for k in range(len(e0.sides)):
+        rest[28 * k : 28 * k + 3] = False
+    np.testing.assert_allclose(o1["observation.state"][rest], o0["observation.state"][rest], atol=1e-9)
+    fixture = {"bulb_install": "socket", "usb_insert": "port"}.get(task)  # usb_mate: the port is in the left hand
+    if fixture is not None:
+        in_base = [np.linalg.solve(e.T_world_bases[""], e.body_pose(fixture)) for e in (e0, e1)]
+        np.testing.assert_allclose(in_base[1][:3, 3] - in_base[0][:3, 3], shift, atol=1e-9)
+    for key in (k for k in o0 if "tactile" in k):
+        np.testing.assert_array_equal(o1[key], o0[key])
+    e0.close()
+    e1.close()
+
+
+def test_arm_start_offset_is_drawn_per_episode_within_its_half_widths():
+    half = np.array([0.05, 0.05, 0.03])
+    env = make("usb_insert", cameras=(), arm_start_m=(0.0, -0.08, 0.0), arm_start_offset_m=tuple(half))
+    starts = np.array([env.reset(seed=s)[0]["observation.state"][:3] for s in range(8)])
+    assert np.all(np.abs(starts - [0.0, -0.08, 0.0]) <= half + 1e-9)
+    assert np.ptp(starts, axis=0).min() > 0.01  # it varies between episodes in every axis
+    np.testing.assert_allclose(env.reset(seed=3)[0]["observation.state"][:3], starts[3])  # and is the seed's
+    env.close()
+
+
+def test_a_task_that_does_not_start_from_a_grasp_refuses_an_arm_start():
+    with pytest.raises(ValueError, match=r"card_slide: arm_start_m .*base_pos_m.*bulb_install"):
+        make("card_slide", cameras=(), arm_start_m=(0.0, 0.05, 0.0))
+    with pytest.raises(ValueError, match="half-widths >= 0"):
+        make("usb_insert", cameras=(), arm_start_offset_m=(0.0, -0.01, 0.0))

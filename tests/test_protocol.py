@@ -68,8 +68,13 @@ def test_plan_and_select():
         protocol.select(runs, shard="2/2")
 
 
-def test_transfer_regions_move_the_nominal_base_in_y():
+def test_transfer_regions_move_the_task_in_y_of_the_arms_base_frame():
+    """On a grasp task the arm's start posture moves (the socket follows the grasp; a moved base moves the whole
+    scene), with the base's half-widths per episode; on card_slide the arm's base moves under the deck."""
     source, target = protocol.transfer_regions("usb_insert", 0.08)
+    assert source == {"arm_start_m": [0.0, -0.08, 0.0], "arm_start_offset_m": [0.05, 0.05, 0.03]}
+    assert target == {"arm_start_m": [0.0, 0.08, 0.0], "arm_start_offset_m": [0.05, 0.05, 0.03]}
+    source, target = protocol.transfer_regions("card_slide", 0.08)
     x, y, z = source["base_pos_m"]
     assert target["base_pos_m"] == [x, pytest.approx(y + 0.16), z]
 

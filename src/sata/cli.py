@@ -750,8 +750,8 @@ def _benchmark_arguments(p: argparse.ArgumentParser) -> None:
                    "two CPU cores; it says how), demo (sata demo's) or smoke (the pipeline in minutes)")  # fmt: skip
     p.add_argument("--out", required=True, help="benchmark folder: data/, runs/, transfer/, tables/")
     p.add_argument("--experiment", choices=("main", "transfer"), default="main",
-                   help="main: Tables I and II; transfer: train with the arm base in one region, evaluate in "
-                   "another")  # fmt: skip
+                   help="main: Tables I and II; transfer: train with the task in one region of the arm's base "
+                   "frame, evaluate in another")  # fmt: skip
     p.add_argument("--tasks", nargs="+", help="default: the preset's, else every registered task")
     p.add_argument("--methods", nargs="+", help="default: Table I's methods, plus Table II's on card_slide")
     p.add_argument("--seeds", nargs="+", type=int, help="training seeds (default: the preset's)")
@@ -769,7 +769,8 @@ def _benchmark_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--policy", type=_env_override, action="append", default=[], metavar="KEY=VALUE",
                    help="extra --policy.KEY=VALUE for lerobot-train, e.g. chunk_size=10 (repeatable)")  # fmt: skip
     p.add_argument("--transfer-shift-m", type=float, default=0.08,
-                   help="transfer: the base moves by -shift in y for training, +shift for evaluation")  # fmt: skip
+                   help="transfer: the task moves by -shift in y of the arm's base frame for training, +shift "
+                   "for evaluation (the arm's start posture on the grasp tasks, its base on card_slide)")  # fmt: skip
     p.add_argument("--videos", type=int, help="videos of the first evaluation episodes of each run")
     p.add_argument("--checkpoints", type=int,
                    help="checkpoints per training: resume points and the candidates of --select-episodes "

@@ -37,6 +37,16 @@ class TaskConfig:
     base_pos_m: tuple[float, float, float] = (0.0, 0.0, 0.35)
     base_offset_m: tuple[float, float, float] = (0.05, 0.05, 0.03)  # half-widths of the uniform offset
     base_yaw_rad: float = 0.5  # half-width of the uniform yaw
+    # The arm's start posture, on the tasks that start from a grasp and place their objects from it
+    # (``SataEnv.starts_from_grasp``: bulb_install, usb_insert, usb_mate): the palm's position in its arm's base
+    # frame (the arm's prismatic joints x, y, z, m) at reset is arm_start_m plus a uniform offset with half-widths
+    # arm_start_offset_m, drawn per episode after the base's pose (only when an offset is non-zero, so that zero
+    # leaves every other draw as it was). The socket or port then moves with the hand in the arm's frame: the
+    # poses of the pads in the arm's root frame (``sata_world``) and the arm's joint state change, those in the
+    # hand frame do not. The transfer experiment's regions on those tasks (``transfer_regions``); moving the base
+    # (base_pos_m) moves these scenes whole and changes no observation. Two arms: each arm's own base frame.
+    arm_start_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    arm_start_offset_m: tuple[float, float, float] = (0.0, 0.0, 0.0)  # half-widths of the uniform offset
     # First-contact success: after the first contact, the task's progress (m) may not fall back by more
     # than this (backing off to re-approach). Contact itself may flicker while an object slides along a wall.
     backoff_m: float = 0.002
@@ -62,6 +72,11 @@ class TaskConfig:
             raise ValueError(
                 f"{name}: base_offset_m, base_yaw_rad and backoff_m are half-widths and tolerances, "
                 f"expected >= 0; got {self.base_offset_m}, {self.base_yaw_rad}, {self.backoff_m}"
+            )
+        if len(self.arm_start_m) != 3 or len(self.arm_start_offset_m) != 3 or min(self.arm_start_offset_m) < 0:
+            raise ValueError(
+                f"{name}: arm_start_m = {self.arm_start_m} and arm_start_offset_m = {self.arm_start_offset_m}: "
+                f"expected three positions (m, the arm's x, y, z joints) and three half-widths >= 0"
             )
         if len(set(self.cameras)) != len(self.cameras):  # () is fine: experts and rung 0 run without cameras
             raise ValueError(f"{name}.cameras = {self.cameras}: expected distinct camera names")
@@ -186,6 +201,9 @@ class SataEnv(gym.Env):
     # grasped_body, if any, in the one hand.
     held_bodies: tuple[tuple[str, str | None], ...] | None = None
     privileged_dim = 0  # length of privileged_state()
+    # The arm starts at arm_start_m (TaskConfig) and the task places its objects from the grasp it starts with, so
+    # that the task moves with the arm's start posture; False: the task refuses a non-zero arm start.
+    starts_from_grasp = False
     # Raised whenever a change alters what the task's observations show for the same seed and config (a fixed
     # rendering defect, a moved prop): recorded in every dataset's metadata, so that a policy trained on images
     # of an older scene is flagged when it is evaluated on the new one (sata eval warns).
@@ -200,8 +218,19 @@ class SataEnv(gym.Env):
             if unknown:
                 raise TypeError(f"unknown {type(config).__name__} fields {unknown}; known: {', '.join(known)}")
             config = dataclasses.replace(config, **overrides)
+        if not self.starts_from_grasp and (any(config.arm_start_m) or any(config.arm_start_offset_m)):
+            from sata.envs import TASKS, task_class
+
+            movable = [n for n in TASKS if task_class(n).starts_from_grasp]
+            raise ValueError(
+                f"{self.name}: arm_start_m = {config.arm_start_m}, arm_start_offset_m = {config.arm_start_offset_m}: "
+                f"this task does not start from a grasp (move the arm's base, base_pos_m, instead); tasks with an arm "
+                f"start: {', '.join(movable)}"
+            )
         self.config = config
         self.render_mode = render_mode
+        # The palm's start position in the arm's base frame (m): the nominal one until reset draws the episode's.
+        self.arm_start_m = np.asarray(config.arm_start_m, dtype=float)
         self.robot = SimRobot(config.sim, add_task=self.add_objects)
         self.model, self.data = self.robot.model, self.robot.data
         self.fps = round(config.sim.control_hz)
@@ -302,6 +331,10 @@ class SataEnv(gym.Env):
         self.episode_seed = seed
         rng = self.np_random
         self._place_bases(rng)
+        c = self.config
+        self.arm_start_m = np.asarray(c.arm_start_m, dtype=float)
+        if any(c.arm_start_offset_m):  # drawn only then, so that zero leaves the task's draws as they were
+            self.arm_start_m = self.arm_start_m + rng.uniform(-1, 1, 3) * np.asarray(c.arm_start_offset_m)
         self.robot.reset()
         self.reset_task(rng)
         self._T_palm_held_start = {body: self.object_in_palm(body, side) for body, side in self._held()}
@@ -467,6 +500,13 @@ class SataEnv(gym.Env):
     def arm_q_for_palm(self, T_world_palm: np.ndarray, q_near: np.ndarray | None = None,
                        side: str | None = None) -> np.ndarray:  # fmt: skip
         return arm_q_for_palm(T_world_palm, self.T_world_bases[self.sides[-1] if side is None else side], q_near)
+
+    def arm_start_q(self, q: np.ndarray) -> np.ndarray:
+        """``q`` (one arm's ROBOT_JOINTS vector) with the arm's prismatic joints at the episode's ``arm_start_m``
+        (its other arm joints as they are): the posture a grasp task starts in."""
+        out = np.array(q, dtype=float)
+        out[:3] = self.arm_start_m  # ARM_JOINTS: arm_x, arm_y, arm_z first
+        return out
 
     def palm_for_arm_q(self, q_arm: np.ndarray, side: str | None = None) -> np.ndarray:
         return palm_in_world(q_arm, self.T_world_bases[self.sides[-1] if side is None else side])

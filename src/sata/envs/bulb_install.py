@@ -100,6 +100,7 @@ def _rot_x(a: float) -> np.ndarray:
 
 class BulbInstallEnv(SataEnv):
     grasped_body = "bulb"
+    starts_from_grasp = True  # its socket is placed from the start grasp: arm_start_m moves the task
     name = "bulb_install"
     task_description = "Push the bulb held between thumb and index into the socket and turn it to engage the thread."
     config_class = BulbInstallConfig

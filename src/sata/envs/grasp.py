@@ -91,13 +91,14 @@ def object_in_palm(env, body: str) -> np.ndarray:
 
 
 def grasp_in_pinch(env, body: str, free_joint: str, T_pinch_nominal: np.ndarray, offset: np.ndarray) -> np.ndarray:
-    """The reset grasp of the plug-like tasks: the arm at zero, the 8 mm open pinch closing to ``PINCH_POSE`` on
+    """The reset grasp of the plug-like tasks: the arm at its start (zero but its x, y, z at the episode's
+    ``arm_start_m``), the 8 mm open pinch closing to ``PINCH_POSE`` on
     ``body`` placed at its nominal pose in the pinch frame, ``T_pinch_nominal``, turned by ``offset[2]`` (rad)
     about the pinch normal and shifted by ``offset[:2]`` (m) along its own x and y.
 
     Sets ``env.q_hand_closed`` (what the experts hold) and returns the nominal pose in the world, (4, 4)."""
     env.robot.reset()
-    q_arm = np.zeros(len(ROBOT_JOINTS))
+    q_arm = env.arm_start_q(np.zeros(len(ROBOT_JOINTS)))  # the arm's prismatic joints at TaskConfig.arm_start_m
     q_open, q_closed = hand_q(PINCH_OPEN["8mm"], q_arm), hand_q({}, q_arm)
     env.set_robot_q(q_open)
     c, s = np.cos(offset[2]), np.sin(offset[2])

@@ -56,6 +56,7 @@ class UsbInsertEnv(SataEnv):
     task_description = "Insert the USB-C plug held between thumb and index into the port."
     config_class = UsbInsertConfig
     grasped_body = "plug"
+    starts_from_grasp = True  # its port is placed from the start grasp: arm_start_m moves the task
 
     def add_objects(self, spec: mujoco.MjSpec) -> None:
         c = self.config  # set before the robot's spec is built

@@ -104,6 +104,7 @@ class UsbMateEnv(SataEnv):
     task_description = "Mate the USB-C plug held in the right hand with the port held in the left hand."
     config_class = UsbMateConfig
     held_bodies = (("port", "left_"), ("plug", "right_"))
+    starts_from_grasp = True  # both hands start holding port and plug: arm_start_m moves the task in each arm's frame
 
     @property
     def privileged_dim(self) -> int:
@@ -164,17 +165,19 @@ class UsbMateEnv(SataEnv):
         return np.linalg.solve(self.palm_pose(side), pinch_frame(self, side))
 
     def _grasp(self, port_offset: np.ndarray, plug_offset: np.ndarray, posture: dict | None = None) -> None:
-        """Both hands at zero close their 8 mm open pinches on the port body's plate and the plug at the given
-        in-pinch offsets (dx m, dy m, yaw rad); the plug hand in ``posture`` (an entry of ``PLUG_POSTURES``:
-        its "open" and "closed" thumb and index joints; None: the designed pinch). Sets ``q_hand_closed`` (what
-        the experts hold)."""
+        """Both hands at their start (zero, the arms' x, y, z at ``arm_start_m``) close their 8 mm open pinches on
+        the port body's plate and the plug at the given in-pinch offsets (dx m, dy m, yaw rad); the plug hand in
+        ``posture`` (an entry of ``PLUG_POSTURES``: its "open" and "closed" thumb and index joints; None: the
+        designed pinch). Sets ``q_hand_closed`` (what the experts hold)."""
         c = self.config
         self.robot.reset()
         open_right, closed_right = PINCH_OPEN["8mm"], {}
         if posture is not None:
             open_right, closed_right = posture["open"], posture["closed"]
-        q_open = np.concatenate([hand_q({**PINCH_OPEN["8mm"], **IDLE_FINGERS}), hand_q({**open_right, **IDLE_FINGERS})])
-        q_closed = np.concatenate([hand_q(IDLE_FINGERS), hand_q({**closed_right, **IDLE_FINGERS})])
+        start = self.arm_start_q  # each arm's x, y, z joints at arm_start_m, in its own base frame
+        q_open = np.concatenate([start(hand_q({**PINCH_OPEN["8mm"], **IDLE_FINGERS})),
+                                 start(hand_q({**open_right, **IDLE_FINGERS}))])  # fmt: skip
+        q_closed = np.concatenate([start(hand_q(IDLE_FINGERS)), start(hand_q({**closed_right, **IDLE_FINGERS}))])
         # The port: the plate's centre at the pinch, the slot's mouth out past the fingertips (port x = -pinch x).
         T_pinch_port = np.eye(4)
         T_pinch_port[:3, :3] = np.diag([-1.0, -1.0, 1.0])

@@ -225,11 +225,25 @@ def run_dir(out: str | Path, spec: RunSpec) -> Path:
 
 
 def transfer_regions(task: str, shift_m: float) -> tuple[dict, dict]:
-    """(source, target) env overrides: the arm's nominal base moved by -shift_m and +shift_m in y. With the
-    base's own +-5 cm randomisation, a shift of 8 cm leaves the two regions 6 cm apart."""
+    """(source, target) env overrides of the transfer experiment: the task moved by -shift_m (training) and
+    +shift_m (evaluation) along y of the arm's base frame, so that the poses of the pads in the arm's root frame
+    (``sata_world``) and the arm's joint state differ between the regions while those in the hand frame do not.
+
+    On the tasks that start from a grasp (``SataEnv.starts_from_grasp``: bulb_install, usb_insert, usb_mate) the
+    arm's start posture moves (``arm_start_m``, with the base's per-episode half-widths as its own), since their
+    socket or port is placed from the grasp and a moved base carries the whole scene along (session 34: no
+    observation changes). On card_slide the arm's nominal base moves (``base_pos_m``) and the deck stays on the
+    table. With the +-5 cm per-episode offset, a shift of 8 cm leaves the two regions 6 cm apart."""
     from sata.envs import task_class
 
-    x, y, z = task_class(task).config_class().base_pos_m
+    cls = task_class(task)
+    config = cls.config_class()
+    if cls.starts_from_grasp:
+        x, y, z = config.arm_start_m
+        half = [float(h) for h in config.base_offset_m]
+        return tuple({"arm_start_m": [x, round(y + sign * shift_m, 6), z], "arm_start_offset_m": half}
+                     for sign in (-1, 1))  # fmt: skip
+    x, y, z = config.base_pos_m
     return ({"base_pos_m": [x, round(y - shift_m, 6), z]}, {"base_pos_m": [x, round(y + shift_m, 6), z]})
 
 
@@ -296,7 +310,9 @@ class BenchmarkConfig:
     eval_episodes: int | None = None
     device: str | None = None  # training and evaluation device
     experiment: str = "main"  # "main" (Tables I and II) or "transfer"
-    transfer_shift_m: float = 0.08  # transfer: the base moves by -shift in y for training, +shift for evaluation
+    # transfer: the task moves by -shift in y of the arm's base frame for training, +shift for evaluation (the arm's
+    # start posture on the grasp tasks, its base on card_slide: transfer_regions)
+    transfer_shift_m: float = 0.08
     # Task config overrides of every run's collection and evaluation (e.g. card_slide's fan_offset_deg=0, its
     # target fixed); its datasets get a folder of their own (``dataset_dir`` tags them).
     env_overrides: dict | None = None
