@@ -276,6 +276,37 @@ def test_pack_lerobot_runs_into_the_benchmark_layout(tmp_path):
         pack(run2, [log0], [0], ev2, [], "vision_only", 2, out, "cpu", "", "")
 
 
+def test_pack_a_transfer_run_with_both_regions(tmp_path):
+    """A transfer run packed with ``source_eval``: it goes under ``transfer/``, the transfer table reads its
+    source (75 %) and target (25 %) evaluations, the collection's region is the recorded task config's fields
+    that differ from the task's defaults, and two evaluations of different seeds are refused."""
+    from sata.experiments.pack import pack
+
+    out = tmp_path / "bench"
+    run, target, root = _lerobot_run(tmp_path, 0, 200, 0.25)
+    sata_json = json.loads((root / "meta" / "sata.json").read_text())
+    sata_json["env"]["task_config"] = {"port_yaw_rad": 0, "arm_start_m": [0, -0.08, 0], "episode_s": 8.0}
+    (root / "meta" / "sata.json").write_text(json.dumps(sata_json))  # episode_s 8.0: usb_mate's default
+    ev = json.loads(target.read_text())
+    source = tmp_path / "eval0_source.json"
+    source.write_text(json.dumps({**ev, "env_overrides": {"arm_start_m": [0, -0.08, 0]}, "success_rate": 0.75,
+                                  "success_rate_ci": list(wilson_interval(15, 20))}))  # fmt: skip
+    log = tmp_path / "run0.log"
+    log.write_text(_tracker("200", 0.5))
+    rdir = pack(run, [log], [0], target, [], "sata", 0, out, "cpu", "", "", source_eval=source)
+    assert rdir == out / "transfer" / "usb_mate" / "sata" / "seed0"
+    config = json.loads((rdir / "config.json").read_text())
+    assert config["experiment"] == "transfer"
+    assert config["collect_env_overrides"] == {"port_yaw_rad": 0, "arm_start_m": [0, -0.08, 0]}
+    assert config["eval_source_env_overrides"] == {"arm_start_m": [0, -0.08, 0]}
+    assert tables.load_runs(out) == []  # not a Table I run
+    md, _, _ = tables.transfer_table(tables.load_runs(out, "transfer"))
+    assert "| SaTA (Ours) | 75 [53, 89] |" in md and "| 25 [11, 47] |" in md
+    source.write_text(json.dumps({**ev, "seeds": [1000020, 1000039]}))
+    with pytest.raises(ValueError, match="one checkpoint on the same seeds"):
+        pack(run, [log], [0], target, [], "sata", 0, out, "cpu", "", "", source_eval=source)
+
+
 def test_pack_an_averaged_checkpoint_as_fixed_in_advance(tmp_path):
     """An evaluation of a ``sata average`` checkpoint (its average.json names the run's checkpoints) packs as
     the run's result at its last step; an average that does not end at the run's last step is refused."""

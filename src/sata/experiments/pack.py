@@ -32,6 +32,15 @@ FORMAT = "sata-lerobot-run/1"
 COLLECTION_KEYS = ("task", "expert", "seed_start", "target_episodes", "failed", "collection_seeds", "commit")
 
 
+def changed_fields(task: str, task_config: dict) -> dict:
+    """The top-level fields of a recorded task config (``meta/sata.json``'s ``env.task_config``) that differ from
+    ``task``'s defaults: the overrides it was collected with. Unknown fields are kept (a newer recorder's)."""
+    from sata.envs import task_class
+
+    default = task_class(task).config_class().to_json_dict()
+    return {k: v for k, v in task_config.items() if k not in default or default[k] != v}
+
+
 def read_loss(logs: list[Path], starts: list[int], log_freq: int) -> dict:
     """The loss curve over the training sessions' logs (``starts``: the step each session began at)."""
     text = ""
@@ -54,10 +63,13 @@ def _average_record(model_dir: Path) -> dict | None:
 
 def pack(run: Path, logs: list[Path], starts: list[int], final_eval: Path, extra: list[Path], method: str,
          seed: int, out: Path, preset: str, collect_command: str, train_command: str,
-         selection: Path | None = None) -> Path:  # fmt: skip
+         selection: Path | None = None, source_eval: Path | None = None) -> Path:  # fmt: skip
     """Writes ``out/runs/<task>/<method>/seed<seed>/``; returns that folder. ``selection``: a ``sata select``
     report (``select.json``); the evaluation is then of the checkpoint it chose, and the report and its
-    validation rollouts go to ``selection/``."""
+    validation rollouts go to ``selection/``. ``source_eval``: a transfer run (``out/transfer/...``):
+    ``final_eval`` is the evaluation in the target region and ``source_eval`` that of the same checkpoint in the
+    training region (``eval_source.json``); the collection's region is read from the dataset's recorded task
+    config (its fields that differ from the task's defaults)."""
     train_cfg_path = run / "checkpoints" / "last" / "pretrained_model" / "train_config.json"
     if not train_cfg_path.is_file():
         raise FileNotFoundError(f"{run} has no checkpoints/last/pretrained_model/train_config.json: is it a "
@@ -132,10 +144,22 @@ def pack(run: Path, logs: list[Path], starts: list[int], final_eval: Path, extra
         "checkpoint_step": int(step_dir),
         "train_config": train_cfg,
     }
-    rdir = out / "runs" / task / method / f"seed{seed}"
+    src = None
+    if source_eval is not None:
+        src = json.loads(source_eval.read_text())
+        if src.get("policy_path") != ev.get("policy_path") or src.get("seeds") != ev.get("seeds"):
+            raise ValueError(f"{source_eval} evaluates {src.get('policy_path')} on seeds {src.get('seeds')}, "
+                             f"{final_eval} {ev.get('policy_path')} on {ev.get('seeds')}: a transfer run's two "
+                             "evaluations are of one checkpoint on the same seeds")  # fmt: skip
+        config["experiment"] = "transfer"
+        config["collect_env_overrides"] = changed_fields(task, config["collection"]["task_config"] or {})
+        config["eval_source_env_overrides"] = src.get("env_overrides") or {}
+    rdir = out / ("runs" if src is None else "transfer") / task / method / f"seed{seed}"
     rdir.mkdir(parents=True, exist_ok=True)
     atomic_write_json(rdir / "config.json", config)
     atomic_write_json(rdir / "eval.json", ev)
+    if src is not None:
+        atomic_write_json(rdir / "eval_source.json", src)
     loss = read_loss(logs, starts, train_cfg["log_freq"])
     atomic_write_json(rdir / "loss.json", {"key": f"{task}/{method}/seed{seed}", **loss})
     if extra:
@@ -159,6 +183,8 @@ def main() -> None:
     ap.add_argument("--eval", type=Path, required=True, help="sata eval --json of the final checkpoint (or, with "
                     "--selection, of the chosen one)")  # fmt: skip
     ap.add_argument("--selection", type=Path, help="sata select's select.json (its validation files beside it)")
+    ap.add_argument("--source-eval", type=Path, help="a transfer run: --eval is in the target region, this the "
+                    "same checkpoint in the training region (packed under <out>/transfer/)")  # fmt: skip
     ap.add_argument("--extra", type=Path, nargs="*", default=[], help="the run's other evaluation JSONs")
     ap.add_argument("--method", required=True)
     ap.add_argument("--seed", type=int, required=True)
@@ -167,7 +193,8 @@ def main() -> None:
     ap.add_argument("--collect-command", default="")
     ap.add_argument("--train-command", default="")
     a = ap.parse_args()
-    missing = [str(p) for p in [*a.logs, a.eval, *a.extra, *([a.selection] if a.selection else [])] if not p.is_file()]
+    given = [*a.logs, a.eval, *a.extra, *(p for p in (a.selection, a.source_eval) if p is not None)]
+    missing = [str(p) for p in given if not p.is_file()]
     if missing:
         ap.error(f"no such file: {', '.join(missing)}")
     starts = a.starts or ([0] if len(a.logs) == 1 else None)
@@ -176,7 +203,7 @@ def main() -> None:
     if len(starts) != len(a.logs):
         ap.error(f"--starts gives {len(starts)} steps for {len(a.logs)} --logs")
     rdir = pack(a.run, a.logs, starts, a.eval, a.extra, a.method, a.seed, a.out, a.preset, a.collect_command,
-                a.train_command, a.selection)  # fmt: skip
+                a.train_command, a.selection, a.source_eval)  # fmt: skip
     print(f"wrote {rdir}")
 
 

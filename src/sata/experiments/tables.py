@@ -278,10 +278,11 @@ def table2(runs: list[dict]) -> tuple[str, list[dict], dict]:
 
 
 def transfer_table(runs: list[dict]) -> tuple[str, list[dict], dict]:
-    """Trained with the arm's base in one region, evaluated there (source) and in another (target)."""
+    """Trained with the task in one region of the arm's base frame, evaluated there (source) and in another
+    (target): the arm's start posture on the grasp tasks, its base on card_slide (``plan.transfer_regions``)."""
     groups = _group(runs)
     tasks = _ordered_tasks(t for t, _ in groups)
-    md, csv_rows, sources = "## Transfer: base region shift\n\n", [], {}
+    md, csv_rows, sources = "## Transfer: the task moved in the arm's frame\n\n", [], {}
     if not tasks:
         md += "No transfer runs.\n"
     methods = [m for m in TRANSFER_METHODS if any(k[1] == m for k in groups)]
