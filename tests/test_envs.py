@@ -13,7 +13,7 @@ import pytest
 
 import sata  # noqa: F401  (MUJOCO_GL before mujoco)
 from sata.envs import TASKS, make
-from sata.robot import HAND_BASE_LINK
+from sata.robot import HAND_BASE_LINK, ROBOT_JOINTS
 
 # Seeds from the collection range on which each task's expert is expected to succeed (it succeeds on at least
 # 95% of seeds; these are the first seeds, not picked).
@@ -361,8 +361,9 @@ def test_arm_start_moves_the_task_in_the_arm_frame_and_not_in_the_hand_frame(tas
     assert e0.starts_from_grasp
     o0, _ = e0.reset(seed=7)
     o1, _ = e1.reset(seed=7)
-    for k, side in enumerate(e0.sides):
-        arm = slice(28 * k, 28 * k + 3)  # each arm's x, y, z joints (ROBOT_JOINTS per side)
+    J = len(ROBOT_JOINTS)  # one arm's joints; two arms: left_ then right_
+    arms = [slice(J * k, J * k + 3) for k in range(len(e0.sides))]  # each arm's x, y, z joints (ARM_JOINTS first)
+    for arm, side in zip(arms, e0.sides, strict=True):
         np.testing.assert_allclose(o1["observation.state"][arm] - o0["observation.state"][arm], shift, atol=1e-6)
         for link in (n for n in e0.sensor_links if n.startswith(side)):
             in_palm = [np.linalg.solve(e.palm_pose(side), e.body_pose(link)) for e in (e0, e1)]
@@ -371,8 +372,8 @@ def test_arm_start_moves_the_task_in_the_arm_frame_and_not_in_the_hand_frame(tas
             np.testing.assert_allclose(in_base[1][:3, 3] - in_base[0][:3, 3], shift, atol=1e-9)
             np.testing.assert_allclose(in_base[1][:3, :3], in_base[0][:3, :3], atol=1e-9)
     rest = np.ones(len(e0.joint_names), bool)
-    for k in range(len(e0.sides)):
-        rest[28 * k : 28 * k + 3] = False
+    for arm in arms:
+        rest[arm] = False
     np.testing.assert_allclose(o1["observation.state"][rest], o0["observation.state"][rest], atol=1e-9)
     fixture = {"bulb_install": "socket", "usb_insert": "port"}.get(task)  # usb_mate: the port is in the left hand
     if fixture is not None:

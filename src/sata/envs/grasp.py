@@ -92,9 +92,9 @@ def object_in_palm(env, body: str) -> np.ndarray:
 
 def grasp_in_pinch(env, body: str, free_joint: str, T_pinch_nominal: np.ndarray, offset: np.ndarray) -> np.ndarray:
     """The reset grasp of the plug-like tasks: the arm at its start (zero but its x, y, z at the episode's
-    ``arm_start_m``), the 8 mm open pinch closing to ``PINCH_POSE`` on
-    ``body`` placed at its nominal pose in the pinch frame, ``T_pinch_nominal``, turned by ``offset[2]`` (rad)
-    about the pinch normal and shifted by ``offset[:2]`` (m) along its own x and y.
+    ``arm_start_m``), the 8 mm open pinch closing to ``PINCH_POSE`` on ``body`` placed at its nominal pose in the
+    pinch frame, ``T_pinch_nominal``, turned by ``offset[2]`` (rad) about the pinch normal and shifted by
+    ``offset[:2]`` (m) along its own x and y.
 
     Sets ``env.q_hand_closed`` (what the experts hold) and returns the nominal pose in the world, (4, 4)."""
     env.robot.reset()
