@@ -147,7 +147,55 @@ def test_transfer_table():
     md, _, _ = tables.transfer_table(tables.load_runs(FIXTURES, "transfer"))
     body = _md_rows(md)
     # The fixture has no graded progress: "-".
-    assert body[1] == ["SaTA (Ours)", "90 [60, 98]", "70 [40, 89]", "-", "20 [6, 51]", "10 [2, 40]", "-"]
+    # The fixture has no episode records: no paired column; one seed: no interval on the difference (20 - 90).
+    assert body[1] == ["SaTA (Ours)", "90 [60, 98]", "70 [40, 89]", "-", "20 [6, 51]", "10 [2, 40]", "-", "-70.0", "-"]
+
+
+def _transfer_eval(successes: list[bool], **extra) -> dict:
+    """An evaluation of len(successes) episodes on evaluation seeds 1,000,000...: rate and records."""
+    records = [{"seed": 1_000_000 + i, "is_success": ok} for i, ok in enumerate(successes)]
+    rate = sum(successes) / len(successes)
+    return {"episodes": len(successes), "success_rate": rate, "first_contact_success_rate": rate,
+            "inference": {"temporal_ensemble": 0.01}, "seed_range": "evaluation", "episode_records": records,
+            **extra}  # fmt: skip
+
+
+def test_transfer_drop_and_pairs_over_seeds(tmp_path):
+    """Two training seeds of two methods, each evaluated in both regions on the same four evaluation seeds: the
+    per-seed drop averaged with its t interval, the episodes won in only one region, and the target-region
+    comparison of the methods, all computed by hand."""
+    T, F = True, False
+    regions = {  # method -> seed -> (source outcomes, target outcomes)
+        "sata": {0: ([T, T, T, T], [F, F, T, F]), 1: ([T, T, T, F], [T, F, F, F])},
+        "tactile_global": {0: ([T, T, F, F], [T, T, T, F]), 1: ([T, F, F, F], [T, T, F, F])},
+    }
+    for method, seeds in regions.items():
+        for seed, (src, tgt) in seeds.items():
+            d = tmp_path / "transfer" / "bulb_install" / method / f"seed{seed}"
+            d.mkdir(parents=True)
+            (d / "eval_source.json").write_text(json.dumps(_transfer_eval(src)))
+            (d / "eval.json").write_text(json.dumps(_transfer_eval(tgt)))
+    runs = tables.load_runs(tmp_path, "transfer")
+    md, rows, sources = tables.transfer_table(runs)
+    body = {r[0]: r for r in _md_rows(md)}
+    # sata: rates 1.0 -> 0.25 and 0.75 -> 0.25, differences -0.75 and -0.5: mean -0.625, sd 0.176777, se 0.125,
+    # half-width 12.706205 x 0.125 = 1.588276. Only at the source: 3 + 2 episodes, only at the target: none;
+    # sign test 2 x (1/2)^5 = 0.0625.
+    assert body["SaTA (Ours)"][-2:] == ["-62.5 [-221.3, +96.3]", "5 / 0 (0.062)"]
+    # tactile_global: 0.5 -> 0.75 and 0.25 -> 0.5, +0.25 twice (no spread: the interval is the point);
+    # only at the target: seed 0's third episode and seed 1's second.
+    assert body["Tactile Global"][-2:] == ["+25.0 [+25.0, +25.0]", "0 / 2 (0.5)"]
+    by = {(r["metric"], r["method"]): r for r in rows}
+    assert float(by[("success_rate target - source", "sata")]["mean"]) == pytest.approx(-0.625)
+    assert sources["transfer/bulb_install/success_rate target - source/sata"] == [
+        f"transfer/bulb_install/sata/seed{s}/{n}.json" for s in (0, 1) for n in ("eval", "eval_source")]  # fmt: skip
+    # The target region, method against method: seed 0 sata F,F,T,F vs global T,T,T,F (0 / 2), seed 1
+    # T,F,F,F vs T,T,F,F (0 / 1); per-seed differences -0.5 and -0.25.
+    pairs, _, _ = tables.paired_table(runs, "Transfer: paired comparisons in the target region", "transfer_pairs")
+    (row,) = _md_rows(pairs)[1:]
+    assert row[:6] == ["SaTA (Ours)", "Tactile Global", "0: 0/2 of 4, 1: 0/1 of 4", "0", "3", "0.25"]
+    half = 100 * T_975_1 * 0.125
+    assert row[6] == f"{-37.5:+.1f} [{-37.5 - half:+.1f}, {-37.5 + half:+.1f}]"
 
 
 def test_failure_table():

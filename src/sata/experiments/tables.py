@@ -7,7 +7,8 @@ ablation), ``transfer.md`` / ``.csv``, ``failures.md`` / ``.csv`` (how the episo
 progress, per task and method), ``steps.md`` / ``.csv`` (success against training steps, where a run keeps
 evaluations of other checkpoints under ``evals/``), ``pairs.md`` / ``.csv`` (every two methods of a task compared
 episode by episode on the evaluation seeds they share: discordant episodes, a sign test, the paired difference
-over training seeds), ``sources.json`` (every cell -> the JSON files it was
+over training seeds), ``transfer_pairs.md`` / ``.csv`` (the same for the transfer runs' target region),
+``sources.json`` (every cell -> the JSON files it was
 computed from), ``success_rate.png`` and ``loss.png``.
 
 Aggregation over seeds (each seed one run of ``eval_episodes`` episodes): a cell is the mean over seeds of
@@ -303,10 +304,53 @@ def transfer_table(runs: list[dict]) -> tuple[str, list[dict], dict]:
                     name = f"{metric}@{'source' if region == 'eval_source' else 'target'}"
                     csv_rows.append(_csv_row("transfer", task, name, m, cell, text))
                     sources[f"transfer/{task}/{name}/{m}"] = cell["sources"] if cell else []
+            drop, drop_text, drop_srcs = _transfer_drop(groups.get((task, m), []))
+            row += drop_text
+            csv_rows.append(_csv_row("transfer", task, "success_rate target - source", m, drop, drop_text[0]))
+            sources[f"transfer/{task}/success_rate target - source/{m}"] = drop_srcs
             rows.append(row)
         md += _markdown(["Method", "SR source (%)", "FC source (%)", "Progress source (%)", "SR target (%)",
-                         "FC target (%)", "Progress target (%)"], rows, ["---"] + ["---:"] * 6) + "\n"  # fmt: skip
+                         "FC target (%)", "Progress target (%)", "SR target - source (points)",
+                         "only source / only target (sign test p)"],
+                        rows, ["---"] + ["---:"] * 8) + "\n"  # fmt: skip
+    if tasks:
+        md += ("`SR target - source`: the mean over training seeds of each seed's target rate minus its source rate, "
+               "with Student's t interval over the seeds (two or more). The last column pairs the two regions "
+               "episode by episode (the same evaluation seed draws the same offset around each region's "
+               "nominal start): episodes won only at the source and only at the target, pooled over the "
+               "training seeds, and the two-sided sign test on them.\n")
     return md, csv_rows, sources
+
+
+def _transfer_drop(runs: list[dict]) -> tuple[dict | None, list[str], list[str]]:
+    """(cell, [difference text, paired text], sources) of a method's change from source to target region: the
+    per-seed difference in success rate averaged over seeds, and the episodes won in only one region."""
+    pairs = [(r, r["evals"]["eval_source"], r["evals"]["eval"]) for r in runs
+             if "eval_source" in r["evals"] and r["evals"]["eval"].get("success_rate") is not None
+             and r["evals"]["eval_source"].get("success_rate") is not None]  # fmt: skip
+    if not pairs:
+        return None, ["-", "-"], []
+    diffs = [float(tgt["success_rate"]) - float(src["success_rate"]) for _, src, tgt in pairs]
+    mean, lo, hi = mean_interval(diffs)
+    if len(diffs) < 2:
+        lo = hi = math.nan
+    text = f"{100 * mean:+.1f}" + ("" if math.isnan(lo) else f" [{100 * lo:+.1f}, {100 * hi:+.1f}]")
+    srcs = sorted(f"{r['dir']}/{name}.json" for r, _, _ in pairs for name in ("eval_source", "eval"))
+    only_src = only_tgt = 0
+    paired = False
+    for _, src, tgt in pairs:
+        os_, ot = _outcomes(src), _outcomes(tgt)
+        common = set(os_) & set(ot)
+        if not common or src.get("inference") != tgt.get("inference") or src.get("seed_range") != tgt.get("seed_range"):
+            continue
+        paired = True
+        only_src += sum(os_[k] and not ot[k] for k in common)
+        only_tgt += sum(ot[k] and not os_[k] for k in common)
+    paired_text = f"{only_src} / {only_tgt} ({sign_test_p(only_src, only_tgt):.2g})" if paired else "-"
+    cell = {"mean": mean, "ci": [lo, hi], "ci_kind": "t over seeds" if len(diffs) >= 2 else None,
+            "n_seeds": len(diffs), "seeds": sorted(r["seed"] for r, _, _ in pairs),
+            "episodes": sum(int(t.get("episodes", 0)) for _, _, t in pairs), "sources": srcs}  # fmt: skip
+    return cell, [text, paired_text], srcs
 
 
 def _end_events(ev: dict) -> dict[str, int] | None:
@@ -467,14 +511,15 @@ def steps_table(runs: list[dict]) -> tuple[str, list[dict], dict]:
     return md, csv_rows, sources
 
 
-def paired_table(runs: list[dict]) -> tuple[str, list[dict], dict]:
+def paired_table(runs: list[dict], title: str = "Paired comparisons (episode by episode, same evaluation seeds)",
+                 table: str = "pairs") -> tuple[str, list[dict], dict]:
     """(markdown, csv rows, sources) of the methods compared episode by episode: for every two methods of a
     task, on each training seed both have, the final evaluations' common evaluation seeds (same inference and
     seed range, from the episode records), how many episodes only A won and only B won; pooled over the
     training seeds, the two-sided sign test on those discordant episodes; and the per-seed difference in SR,
     averaged over the seeds with its t interval (the paired comparison over training seeds)."""
     groups = _group(runs)
-    md, csv_rows, sources = "## Paired comparisons (episode by episode, same evaluation seeds)\n\n", [], {}
+    md, csv_rows, sources = f"## {title}\n\n", [], {}
     any_rows = False
     # A is SaTA against every other method, then each baseline against those with less (Table I's order
     # reversed), then the ablations: differences read "A - B".
@@ -515,11 +560,11 @@ def paired_table(runs: list[dict]) -> tuple[str, list[dict], dict]:
                         "n_seeds": len(diffs), "seeds": [x[0] for x in per_seed],
                         "episodes": sum(x[3] for x in per_seed), "sources": srcs}  # fmt: skip
                 key = f"{a} vs {b}"
-                csv_rows.append(_csv_row("pairs", task, "success_rate difference", key, cell, diff))
-                csv_rows.append(_csv_row("pairs", task, "sign test p", key,
+                csv_rows.append(_csv_row(table, task, "success_rate difference", key, cell, diff))
+                csv_rows.append(_csv_row(table, task, "sign test p", key,
                                          {**cell, "mean": p, "ci": [math.nan, math.nan], "ci_kind": None},
                                          f"{n_a}/{n_b}"))  # fmt: skip
-                sources[f"pairs/{task}/{key}"] = srcs
+                sources[f"{table}/{task}/{key}"] = srcs
         if rows:
             any_rows = True
             md += f"### {TASK_NAMES.get(task, task)}\n\n" + _markdown(
@@ -633,6 +678,9 @@ def build(out: str | Path, plots: bool = True) -> dict:
         ("failures", failure_table(main), main),
         ("steps", steps_table(main), [r for r in main if r.get("other_evals")]),
         ("pairs", paired_table(main), [r for r in main if r["evals"]["eval"].get("episode_records")]),
+        ("transfer_pairs",
+         paired_table(transfer, "Transfer: paired comparisons in the target region", "transfer_pairs"),
+         [r for r in transfer if r["evals"]["eval"].get("episode_records")]),
     ):
         if not have and name != "table1":
             continue
