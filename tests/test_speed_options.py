@@ -126,6 +126,14 @@ def test_cpu_dtype_auto_means_bf16_training_of_resnets_only(monkeypatch):
         assert not modeling_sata.use_cpu_bf16(resnet, cuda, training=True)
     forced = make_policy("sata", cpu_dtype="bfloat16").config
     assert modeling_sata.use_cpu_bf16(forced, cpu, training=False)
+    # bfloat16_training: bf16 training of any backbone where the CPU has native bf16, float32 inference.
+    for cfg in (make_policy("sata", cpu_dtype="bfloat16_training").config,
+                make_policy("vision_only", backbone="resnet18", cpu_dtype="bfloat16_training").config):  # fmt: skip
+        for native in (True, False):
+            monkeypatch.setattr(modeling_sata, "cpu_has_native_bf16", lambda native=native: native)
+            assert modeling_sata.use_cpu_bf16(cfg, cpu, training=True) is native
+            assert not modeling_sata.use_cpu_bf16(cfg, cpu, training=False)
+            assert not modeling_sata.use_cpu_bf16(cfg, cuda, training=True)
     # channels_last follows: on for a ResNet trained in bf16 on the CPU, unless given.
     for native in (True, False):
         monkeypatch.setattr(modeling_sata, "cpu_has_native_bf16", lambda native=native: native)

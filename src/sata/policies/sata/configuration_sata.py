@@ -123,6 +123,7 @@ FUSIONS = ("film", "concat")
 ANCHOR_FRAMES = ("hand", "world")
 BACKBONES = ("cnn", "resnet18", "resnet34")
 STATE_ESTIMATE_INPUTS = ("cameras", "state", "tactile")  # what state_estimate_dims' MLP may read
+CPU_DTYPES = ("float32", "bfloat16", "bfloat16_training", "auto")  # SataConfig.cpu_dtype
 
 
 def choices() -> dict[str, tuple]:
@@ -130,7 +131,7 @@ def choices() -> dict[str, tuple]:
     return {"method": tuple(METHODS), "size": tuple(SIZES), "tactile_mode": TACTILE_MODES,
             "pose_usage": POSE_USAGES, "pose_encoding": POSE_ENCODINGS, "fusion": FUSIONS,
             "anchor_frame": ANCHOR_FRAMES, "backbone": BACKBONES, "tactile_backbone": BACKBONES,
-            "pose_rotation": ("rotvec", "rot6d"), "cpu_dtype": ("float32", "bfloat16", "auto")}  # fmt: skip
+            "pose_rotation": ("rotvec", "rot6d"), "cpu_dtype": CPU_DTYPES}  # fmt: skip
 
 
 class SataConfigError(Exception):
@@ -253,6 +254,9 @@ class SataConfig(PreTrainedConfig):
     # modeling_sata.cpu_has_native_bf16), float32 otherwise. Measured (docs/benchmarks.md): a ResNet18 training
     # step at batch 64 takes about 0.7x the float32 time, but the narrow CNN's takes 1.2x (the casts cost more
     # than its small convolutions gain) and single-observation inference 1.5x. Ignored on other devices.
+    # "bfloat16_training": bfloat16 autocast in training on a CPU with native bf16, whatever the backbone, and
+    # float32 inference: on the AMD EPYC (avx512_bf16) development machine of session 36 a cpu-preset `sata`
+    # update took 236 ms against 483 in float32 (docs/benchmarks.md, "Session 36"), where "auto" chose float32.
     cpu_dtype: str = "auto"
     # Backbones (camera and tactile CNNs) in channels_last memory format, oneDNN's preferred layout on CPU (values
     # unchanged). None: on where the CPU trains a ResNet camera backbone in bf16 (cpu_dtype "auto" or "bfloat16" on
@@ -362,7 +366,7 @@ class SataConfig(PreTrainedConfig):
         _choose("backbone", self.backbone, BACKBONES)
         _choose("tactile_backbone", self.tactile_backbone, BACKBONES)
         _choose("pose_rotation", self.pose_rotation, ("rotvec", "rot6d"))
-        _choose("cpu_dtype", self.cpu_dtype, ("float32", "bfloat16", "auto"))
+        _choose("cpu_dtype", self.cpu_dtype, CPU_DTYPES)
         _choose("lr_schedule", self.lr_schedule, ("constant", "cosine"))
         if not 0 <= self.ema_decay < 1:
             raise ValueError(f"ema_decay={self.ema_decay}: expected 0 (off) or in (0, 1)")

@@ -92,12 +92,15 @@ def cpu_has_native_bf16() -> bool:
 
 def use_cpu_bf16(config: SataConfig, device: torch.device, training: bool) -> bool:
     """``config.cpu_dtype`` resolved for a forward pass on ``device``: bf16 autocast only on the CPU. "auto"
-    means bf16 for training a ResNet camera backbone on a CPU with native bf16, float32 otherwise (see the
-    config field for the measurements behind it)."""
+    means bf16 for training a ResNet camera backbone on a CPU with native bf16, float32 otherwise;
+    "bfloat16_training" bf16 for training any model on such a CPU (see the config field for the measurements
+    behind both). Inference is float32 under both."""
     if device.type != "cpu" or config.cpu_dtype == "float32":
         return False
     if config.cpu_dtype == "bfloat16":
         return True
+    if config.cpu_dtype == "bfloat16_training":
+        return training and cpu_has_native_bf16()
     return training and config.backbone.startswith("resnet") and cpu_has_native_bf16()
 
 
@@ -110,7 +113,8 @@ def use_channels_last(config: SataConfig) -> bool:
     """``config.channels_last`` resolved (None: on for a ResNet camera backbone trained in bf16 on this CPU)."""
     if config.channels_last is not None:
         return config.channels_last
-    bf16 = config.cpu_dtype == "bfloat16" or (config.cpu_dtype == "auto" and cpu_has_native_bf16())
+    native = config.cpu_dtype in ("auto", "bfloat16_training") and cpu_has_native_bf16()
+    bf16 = config.cpu_dtype == "bfloat16" or native
     return on_cpu(config) and bf16 and config.backbone.startswith("resnet")
 
 
