@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import json
 
+import pytest
+
 from sata import cli
 from sata.bench import train
 
@@ -18,24 +20,46 @@ def test_parse_steps():
     assert train.parse_steps(log) == [(0.867, 0.025), (0.390, 0.008)]
 
 
+def test_parse_row():
+    assert train.parse_row("sata") == ("sata", {})
+    assert train.parse_row("sata[cpu_dtype=bfloat16_training, camera_pool=2]") == (
+        "sata", {"cpu_dtype": "bfloat16_training", "camera_pool": "2"})  # fmt: skip
+    with pytest.raises(ValueError, match=r"unknown method 'satta'.*known: .*sata"):
+        train.parse_row("satta")
+    with pytest.raises(ValueError, match=r"unknown SataConfig field 'cpu_dtyp'.*known: .*cpu_dtype"):
+        train.parse_row("sata[cpu_dtyp=float32]")
+    with pytest.raises(ValueError, match="expected field=value"):
+        train.parse_row("sata[cpu_dtype]")
+    # The inference timing builds the row's policy in this process: the texts as the fields' types.
+    from sata.policies.sata import SataConfig
+
+    assert train._typed(SataConfig, "camera_pool", "2") == 2 and train._typed(SataConfig, "cpu_dtype", "auto") == "auto"
+    assert train._typed(SataConfig, "cpu_fast_dropout", "false") is False
+
+
 def test_bench_train_smoke(tmp_path, capsys):
     from sata.data.collect import collect
 
     root = collect("card_slide", 1, tmp_path / "data", progress=False)
     out = tmp_path / "bench.json"
     rc = cli.main(["bench", "train", "--dataset", str(root), "--steps", "3", "--warmup", "1", "--batch-size", "2",
-                   "--methods", "sata", "--out", str(tmp_path / "runs"), "--json", str(out)])  # fmt: skip
+                   "--methods", "sata", "sata[cpu_dtype=bfloat16_training]", "--out", str(tmp_path / "runs"),
+                   "--json", str(out)])  # fmt: skip
     assert rc == 0
     result = json.loads(out.read_text())
     names = [r["method"] for r in result["rows"]]
-    assert names == ["baseline", "sata", "vision_only[resnet18]", "lerobot_act[resnet18]", "lerobot_act[resnet18,bf16]"]
+    assert names == ["baseline", "sata", "sata[cpu_dtype=bfloat16_training]", "vision_only[resnet18]",
+                     "lerobot_act[resnet18]", "lerobot_act[resnet18,bf16]"]  # fmt: skip
     for r in result["rows"]:
         assert r["timed_steps"] == 2 and len(r["wall_s"]) == 1
         for key in ("samples_per_s", "ms_per_step", "update_ms", "infer_ms", "ensemble_ms"):
             assert r[key] > 0, (r["method"], key)
         assert r["data_ms"] >= 0
     assert set(result["ratios"]) == {"sata_over_baseline_samples_per_s", "vision_only_over_act_ms_per_step",
-                                     "vision_only_over_act_bf16_ms_per_step"}  # fmt: skip
-    assert "--policy.type=act" in result["rows"][3]["command"] and "--num_workers=0" in result["rows"][0]["command"]
-    assert "--policy.use_amp=true" in result["rows"][4]["command"]
+                                     "vision_only_over_act_bf16_ms_per_step",
+                                     "sata[cpu_dtype=bfloat16_training]_over_baseline_samples_per_s"}  # fmt: skip
+    assert "--policy.type=act" in result["rows"][4]["command"] and "--num_workers=0" in result["rows"][0]["command"]
+    assert "--policy.use_amp=true" in result["rows"][5]["command"]
+    assert "--policy.cpu_dtype=bfloat16_training" in result["rows"][2]["command"]
+    assert "cpu_dtype" not in result["rows"][1]["command"]
     assert "samples/s" in capsys.readouterr().out

@@ -181,7 +181,9 @@ def _bench_arguments(p: argparse.ArgumentParser) -> None:
     tr.add_argument("--steps", type=int, default=40, help="lerobot-train steps per row (warm-up included)")
     tr.add_argument("--warmup", type=int, default=10, help="first steps of each row left out of the timing")
     tr.add_argument("--batch-size", type=int, default=64)
-    tr.add_argument("--methods", nargs="+", default=None, help="default: sata tactile_flat vision_only")
+    tr.add_argument("--methods", nargs="+", default=None,
+                    help="default: sata tactile_flat vision_only; a row may set config fields: "
+                         "'sata[cpu_dtype=bfloat16_training]'")  # fmt: skip
     tr.add_argument("--threads", type=int, default=1, help="torch threads of each lerobot-train process")
     tr.add_argument("--num-workers", type=int, default=1, help="DataLoader workers of the method rows")
     tr.add_argument("--rounds", type=int, default=1, help="run every row this many times, round-robin, and pool "
@@ -234,11 +236,12 @@ def _run_bench(args: argparse.Namespace) -> int:
         return 0
     if args.bench == "train":
         from sata.bench import train
-        from sata.policies.sata import METHODS
 
         for m in args.methods or []:
-            if m not in METHODS:
-                print(f"unknown method {m!r}; known: {', '.join(METHODS)}", file=sys.stderr)
+            try:
+                train.parse_row(m)
+            except ValueError as e:
+                print(e, file=sys.stderr)
                 return 2
         result = train.run(args.dataset, args.methods or list(train.DEFAULT_METHODS), args.steps, args.warmup,
                            args.batch_size, args.threads, args.num_workers, not args.no_baseline, not args.no_act,

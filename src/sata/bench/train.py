@@ -101,6 +101,33 @@ def _camera_features(root: Path) -> tuple[dict, dict, str]:
     return inputs, outputs, json.dumps(act)
 
 
+def parse_row(spec: str) -> tuple[str, dict[str, str]]:
+    """A method row as given to ``--methods``: ``sata`` or ``sata[cpu_dtype=bfloat16_training,camera_pool=2]``
+    (the method at the cpu preset with SataConfig fields set, as ``--policy.<field>=<value>``). Returns the method
+    and the fields; an unknown method or field is an error that lists the known ones."""
+    import dataclasses
+
+    from sata.policies.sata import METHODS, SataConfig
+
+    m = re.fullmatch(r"([A-Za-z0-9_]+)(?:\[([^\]]*)\])?", spec)
+    if not m:
+        raise ValueError(f"bad row {spec!r}: expected METHOD or METHOD[field=value,...]")
+    method, body = m[1], m[2]
+    if method not in METHODS:
+        raise ValueError(f"unknown method {method!r} in row {spec!r}; known: {', '.join(METHODS)}")
+    fields = {f.name for f in dataclasses.fields(SataConfig)}
+    overrides: dict[str, str] = {}
+    for part in filter(None, (body or "").split(",")):
+        key, eq, value = part.partition("=")
+        key = key.strip()
+        if not eq or not key or not value.strip():
+            raise ValueError(f"bad override {part!r} in row {spec!r}: expected field=value")
+        if key not in fields:
+            raise ValueError(f"unknown SataConfig field {key!r} in row {spec!r}; known: {', '.join(sorted(fields))}")
+        overrides[key] = value.strip()
+    return method, overrides
+
+
 def _cli(value) -> str:
     """A config value as draccus reads it on the command line (booleans in lower case)."""
     return str(value).lower() if isinstance(value, bool) else str(value)
@@ -121,7 +148,9 @@ def _row_command(kind: str, method: str, common: list[str], act_inputs: str, wor
                *[f"--policy.{k}={v}" for k, v in ACT_EQUAL_SIZE.items()],
                f"--policy.input_features={act_inputs}"]  # fmt: skip
     else:
-        cmd = [*_lerobot_train(), "--policy.type=sata", f"--policy.method={method}", "--policy.size=cpu"]
+        method, overrides = parse_row(method)
+        cmd = [*_lerobot_train(), "--policy.type=sata", f"--policy.method={method}", "--policy.size=cpu",
+               *[f"--policy.{k}={v}" for k, v in overrides.items()]]  # fmt: skip
         if kind == "resnet18":
             cmd.append("--policy.backbone=resnet18")
     return cmd + common + [f"--num_workers={workers}"], {}
@@ -148,6 +177,29 @@ def _train_row(name, cmd, extra_env, out: Path, threads: int, warmup: int) -> tu
     if not timed:
         raise RuntimeError(f"{name}: {len(steps)} step lines in {log_path}, none after {warmup} warm-up steps")
     return timed, wall
+
+
+def _typed(config_cls, field: str, value: str):
+    """A ``field=value`` override's text as the SataConfig field's type (bool, int, float, str or None)."""
+    import dataclasses
+
+    default = next(f for f in dataclasses.fields(config_cls) if f.name == field).default
+    if value in ("null", "None"):
+        return None
+    if isinstance(default, str):
+        return value
+    if isinstance(default, bool):
+        return value.lower() in ("1", "true", "yes")
+    for kind in (int, float):
+        if isinstance(default, kind):
+            return kind(value)
+    try:
+        return int(value)
+    except ValueError:
+        try:
+            return float(value)
+        except ValueError:
+            return value
 
 
 def _summary(timed: list[tuple[float, float]], batch_size: int) -> dict:
@@ -188,10 +240,13 @@ def _inference(name: str, inputs: dict, outputs: dict, threads: int) -> dict:
                                 pretrained_backbone_weights=None, **{**ACT_EQUAL_SIZE, **extra})  # fmt: skip
                 policy = ACTPolicy(cfg)
             else:
-                method = "sata" if name == "baseline" else name.removesuffix("[resnet18]")
-                over = dict(BASELINE_POLICY) if name == "baseline" else {}
-                if name.endswith("[resnet18]"):
-                    over["backbone"] = "resnet18"
+                if name == "baseline":
+                    method, over = "sata", dict(BASELINE_POLICY)
+                elif name.endswith("[resnet18]"):
+                    method, over = name.removesuffix("[resnet18]"), {"backbone": "resnet18"}
+                else:
+                    method, over = parse_row(name)  # draccus parses the command line; here the values are typed
+                    over = {k: _typed(SataConfig, k, v) for k, v in over.items()}
                 cfg = SataConfig(method=method, size="cpu", input_features=dict(inputs), output_features=dict(outputs),
                                  device="cpu", **over, **extra)  # fmt: skip
                 policy = SataPolicy(cfg)
@@ -223,11 +278,8 @@ def run(
     """Trains every row for ``steps`` steps through lerobot-train and returns the result (``rows``, ``ratios``)."""
     import tempfile
 
-    from sata.policies.sata import METHODS
-
     for m in methods:
-        if m not in METHODS:
-            raise ValueError(f"unknown method {m!r}; known: {', '.join(METHODS)}")
+        parse_row(m)  # an unknown method or field: an error listing the known ones
     if steps <= warmup:
         raise ValueError(f"steps ({steps}) must exceed the warm-up steps ({warmup})")
     load_start = _loadavg()
@@ -268,6 +320,9 @@ def run(
     ratios = {}
     if "baseline" in by and "sata" in by:
         ratios["sata_over_baseline_samples_per_s"] = by["sata"]["samples_per_s"] / by["baseline"]["samples_per_s"]
+    for name in by:  # rows with fields set, e.g. sata[cpu_dtype=bfloat16_training]
+        if "baseline" in by and name.startswith("sata["):
+            ratios[f"{name}_over_baseline_samples_per_s"] = by[name]["samples_per_s"] / by["baseline"]["samples_per_s"]
     if "sata" in by and "tactile_flat" in by:
         ratios["sata_over_tactile_flat_ms_per_step"] = by["sata"]["ms_per_step"] / by["tactile_flat"]["ms_per_step"]
     if compare_act:
