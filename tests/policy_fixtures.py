@@ -26,6 +26,8 @@ def features(camera_hw=(32, 32), tactile_hw=(16, 16)) -> dict[str, PolicyFeature
 
 def make_config(method: str = "sata", **overrides) -> SataConfig:
     overrides.setdefault("chunk_size", 8)
+    # float32 unless a test asks: the numeric comparisons (golden files, exact rewrites) are float32 references.
+    overrides.setdefault("cpu_dtype", "float32")
     overrides.setdefault("n_action_steps", 4)
     overrides.setdefault("input_features", features())
     return SataConfig(

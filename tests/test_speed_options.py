@@ -113,10 +113,15 @@ def test_training_with_cache_and_workers_gives_the_same_weights(tmp_path, method
 
 
 def test_cpu_dtype_auto_means_bf16_training_of_resnets_only(monkeypatch):
-    from sata.policies.sata import modeling_sata
+    import dataclasses
 
-    cnn, resnet = make_policy("sata").config, make_policy("vision_only", backbone="resnet18").config
-    assert cnn.cpu_dtype == resnet.cpu_dtype == "auto" and cnn.camera_pool == 4
+    from sata.policies.sata import SataConfig, modeling_sata
+
+    # The default: bf16 training where the CPU has it natively, whatever the backbone (checked below).
+    assert {f.name: f.default for f in dataclasses.fields(SataConfig)}["cpu_dtype"] == "bfloat16_training"
+    cnn = make_policy("sata", cpu_dtype="auto").config
+    resnet = make_policy("vision_only", backbone="resnet18", cpu_dtype="auto").config
+    assert cnn.camera_pool == 4
     cpu, cuda = torch.device("cpu"), torch.device("cuda")
     for native in (True, False):
         monkeypatch.setattr(modeling_sata, "cpu_has_native_bf16", lambda native=native: native)

@@ -248,16 +248,17 @@ class SataConfig(PreTrainedConfig):
     kl_weight: float = 10.0
 
     # ---- execution (speed only; none of these changes the parameters or what a checkpoint contains)
-    # Compute dtype of the forward pass on the CPU: "float32"; "bfloat16" (autocast in training and inference; the
-    # loss, the state normalisation and the outputs stay float32); or "auto": bfloat16 autocast in training
-    # where the camera backbone is a ResNet and the CPU has native bf16 (avx512_bf16 or AMX, see
-    # modeling_sata.cpu_has_native_bf16), float32 otherwise. Measured (docs/benchmarks.md): a ResNet18 training
-    # step at batch 64 takes about 0.7x the float32 time, but the narrow CNN's takes 1.2x (the casts cost more
-    # than its small convolutions gain) and single-observation inference 1.5x. Ignored on other devices.
-    # "bfloat16_training": bfloat16 autocast in training on a CPU with native bf16, whatever the backbone, and
-    # float32 inference: on the AMD EPYC (avx512_bf16) development machine of session 36 a cpu-preset `sata`
-    # update took 236 ms against 483 in float32 (docs/benchmarks.md, "Session 36"), where "auto" chose float32.
-    cpu_dtype: str = "auto"
+    # Compute dtype of the forward pass on the CPU. "bfloat16_training" (the default since session 36): bfloat16
+    # autocast in training where the CPU computes bf16 natively (avx512_bf16 or AMX, see
+    # modeling_sata.cpu_has_native_bf16), float32 elsewhere, and float32 inference (batch-1 inference in bf16 was
+    # slower); the loss, the state normalisation and the outputs stay float32. On the AMD EPYC (avx512_bf16)
+    # development machine a cpu-preset `sata` step took 434 against 808 ms in float32 (`sata bench train`), and
+    # a bulb_install policy trained so installed 40 of 40 against float32's 36 of 40 (same seed; docs/benchmarks.md,
+    # "Session 36"). "float32": never bf16. "bfloat16": autocast in training and inference. "auto" (the default
+    # until session 36, kept so that its checkpoints resume as trained): bf16 training only for a ResNet camera
+    # backbone, where an earlier machine (with AMX) measured the narrow CNN's step at 1.2x float32's time.
+    # Ignored on other devices.
+    cpu_dtype: str = "bfloat16_training"
     # Backbones (camera and tactile CNNs) in channels_last memory format, oneDNN's preferred layout on CPU (values
     # unchanged). None: on where the CPU trains a ResNet camera backbone in bf16 (cpu_dtype "auto" or "bfloat16" on
     # a CPU with native bf16), where it was faster (training and float32 inference); off elsewhere (the narrow
