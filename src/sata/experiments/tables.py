@@ -304,10 +304,10 @@ def transfer_table(runs: list[dict]) -> tuple[str, list[dict], dict]:
                     name = f"{metric}@{'source' if region == 'eval_source' else 'target'}"
                     csv_rows.append(_csv_row("transfer", task, name, m, cell, text))
                     sources[f"transfer/{task}/{name}/{m}"] = cell["sources"] if cell else []
-            drop, drop_text, drop_srcs = _transfer_drop(groups.get((task, m), []))
+            drop, drop_text = _transfer_drop(groups.get((task, m), []))
             row += drop_text
             csv_rows.append(_csv_row("transfer", task, "success_rate target - source", m, drop, drop_text[0]))
-            sources[f"transfer/{task}/success_rate target - source/{m}"] = drop_srcs
+            sources[f"transfer/{task}/success_rate target - source/{m}"] = drop["sources"] if drop else []
             rows.append(row)
         md += _markdown(["Method", "SR source (%)", "FC source (%)", "Progress source (%)", "SR target (%)",
                          "FC target (%)", "Progress target (%)", "SR target - source (points)",
@@ -322,35 +322,27 @@ def transfer_table(runs: list[dict]) -> tuple[str, list[dict], dict]:
     return md, csv_rows, sources
 
 
-def _transfer_drop(runs: list[dict]) -> tuple[dict | None, list[str], list[str]]:
-    """(cell, [difference text, paired text], sources) of a method's change from source to target region: the
-    per-seed difference in success rate averaged over seeds, and the episodes won in only one region."""
+def _transfer_drop(runs: list[dict]) -> tuple[dict | None, list[str]]:
+    """(cell, [difference text, paired text]) of a method's change from source to target region: the per-seed
+    difference in success rate averaged over seeds, and the episodes won in only one region."""
     pairs = [(r, r["evals"]["eval_source"], r["evals"]["eval"]) for r in runs
              if "eval_source" in r["evals"] and r["evals"]["eval"].get("success_rate") is not None
              and r["evals"]["eval_source"].get("success_rate") is not None]  # fmt: skip
     if not pairs:
-        return None, ["-", "-"], []
+        return None, ["-", "-"]
     diffs = [float(tgt["success_rate"]) - float(src["success_rate"]) for _, src, tgt in pairs]
     mean, lo, hi = mean_interval(diffs)
     if len(diffs) < 2:
         lo = hi = math.nan
     text = f"{100 * mean:+.1f}" + ("" if math.isnan(lo) else f" [{100 * lo:+.1f}, {100 * hi:+.1f}]")
-    srcs = sorted(f"{r['dir']}/{name}.json" for r, _, _ in pairs for name in ("eval_source", "eval"))
-    only_src = only_tgt = 0
-    paired = False
-    for _, src, tgt in pairs:
-        os_, ot = _outcomes(src), _outcomes(tgt)
-        common = set(os_) & set(ot)
-        if not common or src.get("inference") != tgt.get("inference") or src.get("seed_range") != tgt.get("seed_range"):
-            continue
-        paired = True
-        only_src += sum(os_[k] and not ot[k] for k in common)
-        only_tgt += sum(ot[k] and not os_[k] for k in common)
-    paired_text = f"{only_src} / {only_tgt} ({sign_test_p(only_src, only_tgt):.2g})" if paired else "-"
+    discordant = [d for _, src, tgt in pairs if (d := _discordant(src, tgt)) is not None]
+    only_src, only_tgt = sum(d[0] for d in discordant), sum(d[1] for d in discordant)
+    paired_text = f"{only_src} / {only_tgt} ({sign_test_p(only_src, only_tgt):.2g})" if discordant else "-"
+    srcs = sorted(f"{r['dir']}/{n}.json" for r, _, _ in pairs for n in ("eval_source", "eval"))
     cell = {"mean": mean, "ci": [lo, hi], "ci_kind": "t over seeds" if len(diffs) >= 2 else None,
             "n_seeds": len(diffs), "seeds": sorted(r["seed"] for r, _, _ in pairs),
             "episodes": sum(int(t.get("episodes", 0)) for _, _, t in pairs), "sources": srcs}  # fmt: skip
-    return cell, [text, paired_text], srcs
+    return cell, [text, paired_text]
 
 
 def _end_events(ev: dict) -> dict[str, int] | None:
@@ -418,6 +410,18 @@ def _checkpoint_step(ev: dict) -> int | None:
 def _outcomes(ev: dict) -> dict[int, bool]:
     """evaluation seed -> success, from the episode records (or, without them, nothing)."""
     return {int(r["seed"]): bool(r["is_success"]) for r in ev.get("episode_records") or []}
+
+
+def _discordant(ea: dict, eb: dict) -> tuple[int, int, int] | None:
+    """(episodes only A won, only B won, common episodes) of two evaluations on the evaluation seeds both rolled
+    out; None unless they share episodes under the same inference settings and seed range."""
+    if ea.get("inference") != eb.get("inference") or ea.get("seed_range") != eb.get("seed_range"):
+        return None
+    oa, ob = _outcomes(ea), _outcomes(eb)
+    common = set(oa) & set(ob)
+    if not common:
+        return None
+    return sum(oa[k] and not ob[k] for k in common), sum(ob[k] and not oa[k] for k in common), len(common)
 
 
 # The sensor ablations of ``sata eval`` (``--blank-tactile``, ``--blank-cameras``): the steps table's row label ->
@@ -533,17 +537,12 @@ def paired_table(runs: list[dict], title: str = "Paired comparisons (episode by 
                 rb = {r["seed"]: r for r in groups[(task, b)]}
                 per_seed, diffs, srcs = [], [], []
                 for seed in sorted(set(ra) & set(rb)):
-                    ea, eb = ra[seed]["evals"]["eval"], rb[seed]["evals"]["eval"]
-                    if ea.get("inference") != eb.get("inference") or ea.get("seed_range") != eb.get("seed_range"):
+                    d = _discordant(ra[seed]["evals"]["eval"], rb[seed]["evals"]["eval"])
+                    if d is None:
                         continue
-                    oa, ob = _outcomes(ea), _outcomes(eb)
-                    common = sorted(set(oa) & set(ob))
-                    if not common:
-                        continue
-                    only_a = sum(oa[k] and not ob[k] for k in common)
-                    only_b = sum(ob[k] and not oa[k] for k in common)
-                    per_seed.append((seed, only_a, only_b, len(common)))
-                    diffs.append((sum(oa[k] for k in common) - sum(ob[k] for k in common)) / len(common))
+                    only_a, only_b, n = d
+                    per_seed.append((seed, only_a, only_b, n))
+                    diffs.append((only_a - only_b) / n)  # SR(A) - SR(B) on the common episodes
                     srcs += [f"{ra[seed]['dir']}/eval.json", f"{rb[seed]['dir']}/eval.json"]
                 if not per_seed:
                     continue
